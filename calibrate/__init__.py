@@ -1,0 +1,1 @@
+"""Calibration: patterns, boards, feature matching, intrinsics, extrinsics, bundle adjustment."""

@@ -1,0 +1,1 @@
+"""Coverage-optimal pan/tilt (Hörster & Lienhart section 3)."""

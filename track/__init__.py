@@ -1,0 +1,1 @@
+"""Tracking: marker detection, SLAT models and filters, distributed filtering."""
