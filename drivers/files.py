@@ -35,8 +35,11 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **open_kw: Any) -> It
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_write: mode must be 'w' or 'wb', got {mode!r}")
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        raise RigError(f"cannot write: {exc.strerror or exc}", where=str(target)) from exc
     try:
         kw = {"encoding": "utf-8"} if mode == "w" else {}
         kw.update(open_kw)

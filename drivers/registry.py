@@ -5,7 +5,8 @@ its scheme in the entry-point group ``rig.cameras`` (or one registered at run ti
 with the parsed :class:`DeviceUrl`. Mock backends are just other schemes (``replay://``,
 ``sim://``, ``dxlsim://``), so nothing above the drivers names a mock.
 
-Kinds: ``cameras`` and ``buses``.
+Kinds: ``cameras``, ``buses`` and ``simulators`` (servers and worlds that back the mock
+schemes, e.g. the simulated servo bus served on a pseudo-terminal).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from drivers.errors import UsageError
 
 __all__ = ["DeviceUrl", "open_device", "parse_url", "register", "schemes"]
 
-KINDS = ("cameras", "buses")
+KINDS = ("cameras", "buses", "simulators")
 _runtime: dict[str, dict[str, Callable[[DeviceUrl], Any]]] = {k: {} for k in KINDS}
 
 
