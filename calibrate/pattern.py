@@ -53,7 +53,9 @@ class Pattern:
 
     def object_points(self, xy_px: np.ndarray) -> np.ndarray:
         """Pattern pixel coordinates (N, 2) -> points on the screen plane (N, 3) in metres."""
-        xy = np.asarray(xy_px, np.float64).reshape(-1, 2) * self.pixel_pitch_m
+        # Texture pixel (i, j) is the square centred at ((j + 0.5) p, (i + 0.5) p): the screen
+        # plane origin is the outer corner of the top-left pixel.
+        xy = (np.asarray(xy_px, np.float64).reshape(-1, 2) + 0.5) * self.pixel_pitch_m
         return np.column_stack([xy, np.zeros(len(xy))])
 
     def to_json(self) -> dict:

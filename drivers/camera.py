@@ -7,8 +7,9 @@ A backend subclasses :class:`Camera` and implements one small hook::
 It returns ``(image, stamp_ns, encoded)``:
 
 - ``image``: the decoded frame, ``(H, W)`` uint8 grey or ``(H, W, 3)`` uint8 BGR, or ``None``
-  when only ``encoded`` bytes are available (the base class then decodes them with
-  ``cv2.imdecode``; undecodable bytes raise :class:`~drivers.errors.DeviceCommError`);
+  when only ``encoded`` bytes are available: the frame then decodes them on first access of
+  ``Frame.image`` (bytes whose JPEG/PNG header does not parse are decoded at once and raise
+  :class:`~drivers.errors.DeviceCommError` when they are not an image);
 - ``stamp_ns``: the capture time the device/driver reports (ns), or ``None`` (the base class
   then uses host monotonic time at the moment the frame arrived);
 - ``encoded``: the compressed bytes as the device sent them (MJPG) or as they were stored
@@ -39,18 +40,20 @@ import numpy as np
 
 from drivers.errors import DeviceCommError, DeviceError
 
-__all__ = ["Camera", "EndOfStream", "Frame", "decode_image", "encoding_of"]
+__all__ = ["Camera", "EndOfStream", "Frame", "decode_image", "encoding_of", "image_size_of"]
 
 log = logging.getLogger(__name__)
 
 
-@dataclass
+@dataclass(eq=False)
 class Frame:
     """One image from one camera.
 
     Attributes
     ----------
-    image : (H, W) uint8 grey or (H, W, 3) uint8 BGR.
+    image : (H, W) uint8 grey or (H, W, 3) uint8 BGR. When a frame is built with
+        ``image=None`` and ``encoded`` bytes, the bytes are decoded on first access (a
+        recorder storing MJPG as it comes never pays for decoding).
     stamp_ns : capture time in ns (driver timestamp, or host monotonic time).
     index : the camera's frame counter; gaps are dropped frames.
     camera : the camera's name.
@@ -65,6 +68,35 @@ class Frame:
     encoded: bytes | None = None
     encoding: str | None = None
 
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height), from the image or, before decoding, the encoded header."""
+        img = self.__dict__.get("_image")
+        if img is None and self.encoded is not None:
+            wh = image_size_of(self.encoded)
+            if wh is not None:
+                return wh
+        h, w = self.image.shape[:2]
+        return int(w), int(h)
+
+
+def _get_image(self: Frame) -> np.ndarray:
+    img = self.__dict__.get("_image")
+    if img is None:
+        if self.encoded is None:
+            raise ValueError("frame has neither image nor encoded bytes")
+        img = decode_image(self.encoded, where=self.camera)
+        self.__dict__["_image"] = img
+    return img
+
+
+def _set_image(self: Frame, value: np.ndarray | None) -> None:
+    self.__dict__["_image"] = value
+
+
+# installed after @dataclass so that __init__'s ``self.image = image`` goes through the setter
+Frame.image = property(_get_image, _set_image, doc="the decoded image (lazy for encoded frames)")
+
 
 class EndOfStream(Exception):
     """A finite source (a replay) has no more frames (not an error: iteration stops)."""
@@ -76,6 +108,33 @@ def encoding_of(data: bytes) -> str | None:
         return "jpeg"
     if data[:8] == b"\x89PNG\r\n\x1a\n":
         return "png"
+    return None
+
+
+def image_size_of(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG IHDR or JPEG SOF header without decoding; None if unknown."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] != b"\xff\xd8":
+        return None
+    i, n = 2, len(data)
+    while i + 9 < n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        seg = int.from_bytes(data[i + 2:i + 4], "big")
+        # SOF0..SOF15 except DHT (C4), JPG (C8), DAC (CC)
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            h = int.from_bytes(data[i + 5:i + 7], "big")
+            w = int.from_bytes(data[i + 7:i + 9], "big")
+            return (w, h) if w and h else None
+        i += 2 + seg
     return None
 
 
@@ -123,6 +182,7 @@ class Camera(abc.ABC):
         self._last_index: int | None = None
         self._next_index: int | None = None
         self._last_shape: tuple[int, ...] | None = None
+        self._last_drop_log = -1e9
         self._closed = False
 
     # -- public API --------------------------------------------------------------------------
@@ -142,7 +202,9 @@ class Camera(abc.ABC):
         if image is None:
             if encoded is None:
                 raise DeviceCommError("backend returned neither image nor bytes", device=self.url)
-            image = decode_image(encoded, where=self.url)
+            if image_size_of(encoded) is None:
+                image = decode_image(encoded, where=self.url)  # raises on garbage
+            # else: decoded lazily on first access of Frame.image
         else:
             image = _as_uint8_grey_or_bgr(np.asarray(image), self.url)
         index = self._next_index
@@ -151,11 +213,14 @@ class Camera(abc.ABC):
         if self._last_index is not None and index > self._last_index + 1:
             gap = index - self._last_index - 1
             self.frames_dropped += gap
-            log.warning("%s: %d frame(s) dropped before frame %d", self.name, gap, index)
+            now = time.monotonic()
+            if now - self._last_drop_log >= 5.0:  # rate-limited: a slow consumer drops a lot
+                self._last_drop_log = now
+                log.warning("%s: %d frame(s) dropped before frame %d (%d dropped so far)",
+                            self.name, gap, index, self.frames_dropped)
         self._last_index = index
-        self._last_shape = image.shape
         self.frames_grabbed += 1
-        return Frame(
+        frame = Frame(
             image=image,
             stamp_ns=int(stamp_ns) if stamp_ns is not None else arrived_ns,
             index=int(index),
@@ -163,6 +228,9 @@ class Camera(abc.ABC):
             encoded=encoded,
             encoding=encoding_of(encoded) if encoded is not None else None,
         )
+        w, h = frame.size
+        self._last_shape = (h, w)
+        return frame
 
     @property
     def width(self) -> int:

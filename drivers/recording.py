@@ -328,7 +328,7 @@ class RecordingWriter:
         """Queue ``frame`` for writing (blocks while ``max_pending`` frames are in flight)."""
         if self._closed:
             raise RigError("recording writer is closed", where=str(self.path))
-        h, w = frame.image.shape[:2]
+        w, h = frame.size
         with self._lock:
             cam = self._cams.get(frame.camera) or self._add_camera(frame.camera, w, h)
             if cam.width is None:

@@ -59,7 +59,8 @@ def project_points(
     ----------
     X : (N, 3) world points.
     R, t : (3, 3), (3,) world-to-camera, ``x_cam = R @ X + t``.
-    K : (3, 3) camera matrix (skew ``K[0, 1]`` honoured, as OpenCV does).
+    K : (3, 3) camera matrix; only fx, fy, cx, cy are used (``cv2.projectPoints`` ignores the
+        skew ``K[0, 1]``, so do we).
     dist : OpenCV distortion coefficients.
 
     Returns
@@ -73,9 +74,9 @@ def project_points(
 
 
 def normalised_to_pixels(xyd: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(N, 2) distorted normalised coordinates to pixels through K (with skew)."""
+    """(N, 2) distorted normalised coordinates to pixels through fx, fy, cx, cy (no skew)."""
     K = np.asarray(K, float)
-    u = K[0, 0] * xyd[..., 0] + K[0, 1] * xyd[..., 1] + K[0, 2]
+    u = K[0, 0] * xyd[..., 0] + K[0, 2]
     v = K[1, 1] * xyd[..., 1] + K[1, 2]
     return np.stack([u, v], axis=-1)
 
@@ -118,9 +119,9 @@ def undistort_pixels(
     dist_cv = d if np.any(d[8:]) else d[:8]
     xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist_cv, criteria=crit).reshape(-1, 2)
     xy = np.where(np.isfinite(xy), xy, 0.0)
-    # Target in distorted normalised coordinates (K inverse, with skew).
+    # Target in distorted normalised coordinates (skew ignored, as OpenCV does).
     yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
-    xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    xd = (uv[:, 0] - K[0, 2]) / K[0, 0]
     target = np.stack([xd, yd], axis=-1)
     h = 1e-7
     det = np.ones(len(uv))

@@ -21,7 +21,8 @@ from drivers.validate import (
     vector,
 )
 
-__all__ = ["CoverageCamera", "CoverageInstance", "read_instance", "write_plan"]
+__all__ = ["CoverageCamera", "CoverageInstance", "instance_doc", "read_instance",
+           "write_instance", "write_plan"]
 
 
 @dataclass
@@ -33,6 +34,18 @@ class CoverageCamera:
     range_m: float
     pan_rad: np.ndarray         # (P,) candidate pans
     tilt_rad: np.ndarray        # (Q,) candidate tilts
+    pan_deg: np.ndarray | None = None   # (P,) the same, exactly as in the file
+    tilt_deg: np.ndarray | None = None  # (Q,)
+    initial_pan_deg: float = 0.0        # the pose "initial_coverage" is measured at
+    initial_tilt_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        # Degrees are what plans carry; keep the file's values so that a plan's angles map
+        # back to bit-identical radians (a rounding flip would move points across fov edges).
+        if self.pan_deg is None:
+            self.pan_deg = np.rad2deg(self.pan_rad)
+        if self.tilt_deg is None:
+            self.tilt_deg = np.rad2deg(self.tilt_rad)
 
 
 @dataclass
@@ -82,7 +95,10 @@ def parse_instance(doc: Any, at: Where) -> CoverageInstance:
             vfov_rad=np.deg2rad(number(require(c, "vfov_deg", ca), ca / "vfov_deg",
                                        positive=True, max=179.9)),
             range_m=number(require(c, "range", ca), ca / "range", positive=True),
-            pan_rad=np.deg2rad(pans), tilt_rad=np.deg2rad(tilts))
+            pan_rad=np.deg2rad(pans), tilt_rad=np.deg2rad(tilts), pan_deg=pans,
+            tilt_deg=tilts,
+            initial_pan_deg=number(c.get("initial_pan_deg", 0.0), ca / "initial_pan_deg"),
+            initial_tilt_deg=number(c.get("initial_tilt_deg", 0.0), ca / "initial_tilt_deg"))
     if not cams:
         raise (at / "cameras").error("expected at least one camera")
     points = weights = None
@@ -110,6 +126,32 @@ def parse_instance(doc: Any, at: Where) -> CoverageInstance:
 
 def read_instance(path: str | Path) -> CoverageInstance:
     return parse_instance(read_json(path, kind="coverage instance"), Where(str(path)))
+
+
+def instance_doc(inst: CoverageInstance) -> dict[str, Any]:
+    """The JSON document of ``inst`` (design section 4, plus the optional initial pose)."""
+    doc: dict[str, Any] = {
+        "format": "rig-coverage-instance", "version": 1,
+        "room": {"min": inst.room_min, "max": inst.room_max},
+        "grid_spacing": inst.grid_spacing, "min_cameras": inst.min_cameras,
+        "cameras": {name: {
+            "position": c.position, "R0": c.R0, "hfov_deg": float(np.rad2deg(c.hfov_rad)),
+            "vfov_deg": float(np.rad2deg(c.vfov_rad)), "range": c.range_m,
+            "pan_deg": c.pan_deg, "tilt_deg": c.tilt_deg,
+            "initial_pan_deg": c.initial_pan_deg, "initial_tilt_deg": c.initial_tilt_deg}
+            for name, c in inst.cameras.items()},
+    }
+    if inst.points is not None:
+        doc["points"] = inst.points
+    if inst.weights is not None:
+        doc["weights"] = inst.weights
+    if inst.obstacles:
+        doc["obstacles"] = [{"min": lo, "max": hi} for lo, hi in inst.obstacles]
+    return doc
+
+
+def write_instance(path: str | Path, inst: CoverageInstance) -> None:
+    write_json(path, instance_doc(inst))
 
 
 def write_plan(path: str | Path, plan: dict[str, Any]) -> None:

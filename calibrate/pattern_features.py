@@ -1,0 +1,183 @@
+"""Finding the LCD pattern in a frame: SIFT matches, a robust homography, guided dense points.
+
+Coarse to fine, because SIFT-matching a full frame against the whole pattern database costs
+~0.7 s per view:
+
+1. SIFT on the frame at half resolution (up to ``coarse_features`` keypoints), ratio-test
+   matching (FLANN) against the database features of the pattern's coarser pyramid levels
+   only — the levels a camera can resolve.
+2. A robust homography (MAGSAC) with a tolerance wide enough for lens distortion, then a local
+   check: each match must agree with the affine map fitted to its neighbours (distortion is
+   smooth, mismatches are not).
+3. Dense guided points: pattern points on a grid whose image spacing is ~``grid_px``, placed by
+   the local affine fit of the nearest matches, then aligned to sub-pixel accuracy by affine
+   Lucas-Kanade (:mod:`calibrate.refine`). Points whose fit is poor are dropped, so a pattern
+   only partly in view (or partly occluded) still gives the points it shows.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from calibrate.pattern import Pattern, PatternDB, load_db
+from calibrate.refine import PatternPyramid, refine_points
+
+__all__ = ["PatternDetection", "PatternDetector"]
+
+
+@dataclass
+class PatternDetection:
+    """Correspondences found in one frame.
+
+    ``image_xy`` (N, 2) pixels, ``pattern_xy`` (N, 2) pattern pixels, ``object_xyz`` (N, 3)
+    metres on the screen plane; ``H`` (3, 3) pattern px -> image px (None if not found);
+    ``n_matches`` SIFT matches kept; ``timings_s`` per stage.
+    """
+
+    image_xy: np.ndarray
+    pattern_xy: np.ndarray
+    object_xyz: np.ndarray
+    H: np.ndarray | None
+    n_matches: int
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def found(self) -> bool:
+        return len(self.image_xy) > 0
+
+
+def _local_affine(src: np.ndarray, dst: np.ndarray, tree: cKDTree, query: np.ndarray, k: int,
+                  exclude_self: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Affine maps src->dst fitted to the k nearest src points of each query point.
+
+    Returns the predicted dst (M, 2) of the queries and the linear parts (M, 2, 2).
+    """
+    kk = min(k + int(exclude_self), len(src))
+    dist, nn = tree.query(query, k=kk)
+    if exclude_self:
+        nn, dist = nn[:, 1:], dist[:, 1:]
+    s = src[nn] - query[:, None, :]  # centred: the fit's offset is the prediction
+    d = dst[nn]
+    # Weighted least squares, nearer neighbours count more.
+    scale = np.maximum(dist[:, -1:], 1e-9)
+    wt = np.exp(-((dist / scale) ** 2))[..., None]
+    X = np.concatenate([s, np.ones(s.shape[:2] + (1,))], axis=-1)
+    XtX = np.einsum("mki,mkj->mij", X * wt, X) + 1e-9 * np.eye(3)
+    XtY = np.einsum("mki,mkj->mij", X * wt, d)
+    sol = np.linalg.solve(XtX, XtY)  # (M, 3, 2)
+    return sol[:, 2, :], np.transpose(sol[:, :2, :], (0, 2, 1))
+
+
+class PatternDetector:
+    """Detects one :class:`~calibrate.pattern.Pattern` in frames (build once, call many times)."""
+
+    def __init__(self, pattern: Pattern, db: PatternDB | None = None, *,
+                 coarse_levels: tuple[int, ...] = (1, 2, 3), coarse_features: int = 1500,
+                 ratio: float = 0.8, grid_px: float = 9.0, half_window: int = 6) -> None:
+        self.pattern = pattern
+        self.db = db if db is not None else load_db(pattern)
+        sel = np.isin(self.db.level, coarse_levels)
+        self._xy = self.db.xy[sel].astype(np.float64)
+        self._desc = np.ascontiguousarray(self.db.desc[sel], np.float32)
+        self._matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 48})
+        self._matcher.add([self._desc])
+        self._matcher.train()
+        self._sift = cv2.SIFT_create(nfeatures=coarse_features)
+        self.ratio = ratio
+        self.grid_px = grid_px
+        self.half_window = half_window
+        self.pyramid = PatternPyramid(pattern.image)
+
+    def detect(self, frame: np.ndarray) -> PatternDetection:
+        """Correspondences of the pattern in ``frame`` ((h, w) grey or (h, w, 3) BGR)."""
+        t0 = time.perf_counter()
+        grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        if grey.dtype != np.uint8:
+            grey = np.clip(grey, 0, 255).astype(np.uint8)
+        small = cv2.pyrDown(grey)
+        kps, desc = self._sift.detectAndCompute(small, None)
+        times = {"sift_s": time.perf_counter() - t0}
+        empty = PatternDetection(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 3)), None, 0,
+                                 times)
+        if desc is None or len(kps) < 8:
+            return empty
+        t1 = time.perf_counter()
+        pairs = self._matcher.knnMatch(desc.astype(np.float32), k=2)
+        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < self.ratio * p[1].distance]
+        times["match_s"] = time.perf_counter() - t1
+        if len(good) < 12:
+            return empty
+        img_pts = np.array([kps[m.queryIdx].pt for m in good], np.float64) * 2.0 + 0.5
+        pat_pts = self._xy[[m.trainIdx for m in good]]
+        t2 = time.perf_counter()
+        H, mask = cv2.findHomography(pat_pts, img_pts, cv2.USAC_MAGSAC, 15.0, maxIters=2000,
+                                     confidence=0.999)
+        if H is None or mask.sum() < 12:
+            return empty
+        keep = mask.ravel().astype(bool)
+        pat_pts, img_pts = pat_pts[keep], img_pts[keep]
+        # Local consistency: distortion bends the homography, but is smooth at match spacing.
+        for _ in range(2):
+            if len(pat_pts) < 12:
+                return empty
+            tree = cKDTree(pat_pts)
+            pred, _ = _local_affine(pat_pts, img_pts, tree, pat_pts, 10, exclude_self=True)
+            err = np.linalg.norm(pred - img_pts, axis=1)
+            inl = err < max(3.0, 3.0 * np.median(err))
+            pat_pts, img_pts = pat_pts[inl], img_pts[inl]
+        times["robust_s"] = time.perf_counter() - t2
+        n_matches = len(pat_pts)
+        if n_matches < 12:
+            return empty
+        t3 = time.perf_counter()
+        cand, cand_img, cand_A = self._guided_points(grey.shape, H, pat_pts, img_pts)
+        if len(cand) == 0:
+            return empty
+        res = refine_points(grey, self.pyramid, cand, cand_img, cand_A,
+                            half_window=self.half_window)
+        times["refine_s"] = time.perf_counter() - t3
+        times["total_s"] = time.perf_counter() - t0
+        pxy = cand[res.ok]
+        return PatternDetection(res.xy[res.ok], pxy, self.pattern.object_points(pxy), H,
+                                n_matches, times)
+
+    def _guided_points(self, shape: tuple[int, ...], H: np.ndarray, pat_pts: np.ndarray,
+                       img_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Grid pattern points predicted inside the image, near enough to a match to trust."""
+        h, w = shape[:2]
+        # Mean image px per pattern px from the homography's Jacobian at the matches' centre.
+        c = pat_pts.mean(0)
+        J = _homography_jacobian(H, c[None])[0]
+        s = np.sqrt(abs(np.linalg.det(J)))
+        step = max(self.grid_px / max(s, 1e-6), 1.0)
+        pw, ph = self.pattern.size_px
+        lo, hi = pat_pts.min(0), pat_pts.max(0)
+        gx = np.arange(max(lo[0], 0) + step / 2, min(hi[0], pw - 1), step)
+        gy = np.arange(max(lo[1], 0) + step / 2, min(hi[1], ph - 1), step)
+        if len(gx) == 0 or len(gy) == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2, 2))
+        g = np.stack(np.meshgrid(gx, gy), -1).reshape(-1, 2)
+        tree = cKDTree(pat_pts)
+        # Only interpolate: a point must have a match within a few grid steps.
+        d, _ = tree.query(g, k=1)
+        g = g[d < 4 * step]
+        if len(g) == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2, 2))
+        pred, A = _local_affine(pat_pts, img_pts, tree, g, 12)
+        m = self.half_window + 3
+        inside = ((pred[:, 0] >= m) & (pred[:, 0] <= w - 1 - m) & (pred[:, 1] >= m)
+                  & (pred[:, 1] <= h - 1 - m))
+        return g[inside], pred[inside], A[inside]
+
+
+def _homography_jacobian(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """d(H x)/dx (N, 2, 2) at points (N, 2)."""
+    X = np.column_stack([xy, np.ones(len(xy))]) @ H.T
+    z = X[:, 2]
+    J = (H[None, :2, :2] - X[:, :2, None] * H[None, 2:3, :2] / z[:, None, None]) / z[:, None, None]
+    return J

@@ -1,0 +1,397 @@
+"""Vectorised ray casting through OpenCV's distorted camera model.
+
+Every image sample is undistorted exactly to a ray (:mod:`mocks.world.optics`), intersected
+with the scene's primitives (textured rectangles, spheres, discs), shaded, box-filtered down
+from the supersampling grid, then blurred, exposed and given noise like a sensor.
+
+Texture filtering is trilinear mip-mapping (GPU style): each sample picks the pyramid level
+whose texel matches the sample's footprint on the surface, so minified textures do not alias;
+supersampling (``s x s`` samples per pixel) anti-aliases silhouettes.
+
+Public entry points: :func:`render_plane_view` (one flat texture, e.g. an LCD showing a
+pattern), :func:`render_primitives` (what the scene renderer uses), :func:`project_points`
+(exactly ``cv2.projectPoints``). Colour images are BGR, as everywhere in OpenCV.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from mocks.world.optics import check_dist, pixel_grid, project_points, undistort_pixels
+
+__all__ = [
+    "Disc", "Mip", "Rect", "Sensor", "Sphere", "camera_rays", "project_points",
+    "render_plane_view", "render_primitives",
+]
+
+
+# -- textures as mip pyramids -----------------------------------------------------------------
+class Mip:
+    """A texture and its box-filtered pyramid, sampled trilinearly.
+
+    Parameters
+    ----------
+    texture : (H, W) or (H, W, 3) uint8.
+
+    Level ``L`` texel ``k`` averages level-0 texels ``[k 2^L, (k+1) 2^L)``, so a level-0
+    coordinate ``c`` (texel centres at integers) is ``(c + 0.5) / 2^L - 0.5`` on level ``L``.
+    """
+
+    def __init__(self, texture: np.ndarray) -> None:
+        tex = np.asarray(texture)
+        if tex.dtype != np.uint8 or tex.ndim not in (2, 3) or (tex.ndim == 3 and tex.shape[2] != 3):
+            raise ValueError(f"texture must be (H, W) or (H, W, 3) uint8, got {tex.shape} "
+                             f"{tex.dtype}")
+        tex = tex.reshape(tex.shape[0], tex.shape[1], -1)
+        self.channels = tex.shape[2]
+        self.height, self.width = tex.shape[:2]
+        self.levels = [tex]
+        while max(tex.shape[:2]) > 1:
+            h, w = tex.shape[:2]
+            # Replicate the last row/column of an odd size so 2x2 averaging stays aligned.
+            t = np.pad(tex, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge").astype(np.float32)
+            t = (t[0::2, 0::2] + t[1::2, 0::2] + t[0::2, 1::2] + t[1::2, 1::2]) * 0.25
+            tex = np.round(t).astype(np.uint8)
+            self.levels.append(tex)
+
+    def sample(self, col: np.ndarray, row: np.ndarray, lod: np.ndarray) -> np.ndarray:
+        """Trilinear lookup.
+
+        Parameters
+        ----------
+        col, row : (M,) level-0 texel coordinates (texel (i, j) centre at col j, row i).
+        lod : (M,) level of detail, log2 of the sample footprint in level-0 texels.
+
+        Returns
+        -------
+        (M, C) float32 in 0..255.
+        """
+        lod = np.clip(lod, 0.0, len(self.levels) - 1.0)
+        base = np.floor(lod).astype(np.int32)
+        frac = (lod - base).astype(np.float32)
+        out = np.empty((len(col), self.channels), np.float32)
+        for L in np.unique(base):
+            m = base == L
+            lo = self._bilinear(int(L), col[m], row[m])
+            if int(L) + 1 < len(self.levels):
+                hi = self._bilinear(int(L) + 1, col[m], row[m])
+                f = frac[m, None]
+                out[m] = lo * (1 - f) + hi * f
+            else:
+                out[m] = lo
+        return out
+
+    def _bilinear(self, level: int, col: np.ndarray, row: np.ndarray) -> np.ndarray:
+        tex = self.levels[level]
+        h, w = tex.shape[:2]
+        scale = 0.5 ** level
+        c = (col + 0.5) * scale - 0.5
+        r = (row + 0.5) * scale - 0.5
+        c0 = np.floor(c)
+        r0 = np.floor(r)
+        fc = (c - c0).astype(np.float32)[:, None]
+        fr = (r - r0).astype(np.float32)[:, None]
+        c0 = c0.astype(np.int64)
+        r0 = r0.astype(np.int64)
+        c1 = np.clip(c0 + 1, 0, w - 1)
+        r1 = np.clip(r0 + 1, 0, h - 1)
+        c0 = np.clip(c0, 0, w - 1)
+        r0 = np.clip(r0, 0, h - 1)
+        flat = tex.reshape(-1, tex.shape[2])
+        a = flat[r0 * w + c0].astype(np.float32)
+        b = flat[r0 * w + c1].astype(np.float32)
+        c_ = flat[r1 * w + c0].astype(np.float32)
+        d = flat[r1 * w + c1].astype(np.float32)
+        top = a + (b - a) * fc
+        bot = c_ + (d - c_) * fc
+        return top + (bot - top) * fr
+
+
+# -- primitives ------------------------------------------------------------------------------
+@dataclass
+class Rect:
+    """A flat rectangle, textured in part or whole, seen from both sides.
+
+    Plane coordinates ``(a, b)`` in metres: point ``origin + a * axis_u + b * axis_v`` with
+    ``0 <= a <= size_m[0]``, ``0 <= b <= size_m[1]``. The texture covers
+    ``tex_offset_m + [0, W texel_m] x [0, H texel_m]``; texture pixel (i, j) is the square whose
+    centre is at ``tex_offset_m + ((j + 0.5) texel_m, (i + 0.5) texel_m)``. Outside the texture
+    the rectangle shows ``border`` (an LCD bezel).
+    """
+
+    origin: np.ndarray                      # (3,) world
+    axis_u: np.ndarray                      # (3,) unit, along texture columns
+    axis_v: np.ndarray                      # (3,) unit, along texture rows
+    size_m: tuple[float, float]
+    texture: Mip | None = None
+    texel_m: float = 0.005
+    tex_offset_m: tuple[float, float] = (0.0, 0.0)
+    border: tuple[float, ...] = (0.0, 0.0, 0.0)   # BGR 0..255
+    shade: float = 1.0                      # lighting factor (1: emissive/fully lit)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.origin = np.asarray(self.origin, float)
+        self.axis_u = _unit(self.axis_u)
+        self.axis_v = _unit(self.axis_v)
+        if abs(float(self.axis_u @ self.axis_v)) > 1e-9:
+            raise ValueError(f"rect {self.name!r}: axis_u and axis_v must be perpendicular")
+        self.normal = np.cross(self.axis_u, self.axis_v)
+
+
+@dataclass
+class Sphere:
+    """A ball of flat colour, lit from the viewer (``emissive``: no shading at all)."""
+
+    centre: np.ndarray
+    radius_m: float
+    colour: tuple[float, ...] = (255.0, 255.0, 255.0)
+    emissive: bool = False
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.centre = np.asarray(self.centre, float)
+
+
+@dataclass
+class Disc:
+    """A flat disc of flat colour (a marker sticker), seen from both sides."""
+
+    centre: np.ndarray
+    normal: np.ndarray
+    radius_m: float
+    colour: tuple[float, ...] = (255.0, 255.0, 255.0)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.centre = np.asarray(self.centre, float)
+        self.normal = _unit(self.normal)
+
+
+@dataclass
+class Sensor:
+    """What happens after the lens: optical blur, exposure, noise, quantisation.
+
+    ``blur_px`` is the Gaussian sigma of the optics in pixels; ``exposure`` multiplies the
+    scene radiance; ``noise_std`` is read noise in grey levels (0..255) and ``shot_noise``
+    scales a signal-dependent term ``sqrt(shot_noise * value)``; ``seed`` makes it repeatable.
+    """
+
+    blur_px: float = 0.0
+    exposure: float = 1.0
+    noise_std: float = 0.0
+    shot_noise: float = 0.0
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, float).reshape(3)
+    n = np.linalg.norm(v)
+    if n == 0:
+        raise ValueError("zero-length direction")
+    return v / n
+
+
+# -- rays ------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=16)
+def _rays_cached(key: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    K = np.array(key[0]).reshape(3, 3)
+    dist = np.array(key[1])
+    image_size, s = key[2], key[3]
+    uv = pixel_grid(image_size, s).reshape(-1, 2)
+    xy, valid = undistort_pixels(uv, K, dist)
+    d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    # Angular size of one sample: the larger of the distances to the next sample on each axis.
+    grid = d.reshape(image_size[1] * s, image_size[0] * s, 3)
+    gx = np.linalg.norm(np.gradient(grid, axis=1), axis=2)
+    gy = np.linalg.norm(np.gradient(grid, axis=0), axis=2)
+    omega = np.maximum(gx, gy).reshape(-1)
+    for arr in (d, valid, omega):
+        arr.setflags(write=False)
+    return d.astype(np.float64), valid, omega
+
+
+def camera_rays(
+    K: np.ndarray, dist: np.ndarray | list | None, image_size: tuple[int, int],
+    supersample: int = 1,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit rays in the camera frame for every sample of the supersampled grid (cached).
+
+    Returns
+    -------
+    rays : (h*s*w*s, 3) unit directions, row-major over the sample grid.
+    valid : (N,) bool, False where the lens model has no exact inverse.
+    omega : (N,) angular size of a sample (rad), for texture filtering.
+    """
+    key = (tuple(np.asarray(K, float).ravel().tolist()), tuple(check_dist(dist).tolist()),
+           (int(image_size[0]), int(image_size[1])), int(supersample))
+    return _rays_cached(key)
+
+
+# -- the ray caster --------------------------------------------------------------------------
+def render_primitives(
+    prims: list, R_cam_world: np.ndarray, t_cam_world: np.ndarray, K: np.ndarray,
+    dist: np.ndarray | list | None, image_size: tuple[int, int], *, supersample: int = 2,
+    background: float | tuple[float, ...] = 0.0, channels: int = 3,
+    sensor: Sensor | None = None,
+) -> np.ndarray:
+    """Render primitives seen by a camera.
+
+    Parameters
+    ----------
+    prims : list of :class:`Rect`, :class:`Sphere`, :class:`Disc` in world coordinates.
+    R_cam_world, t_cam_world : (3, 3), (3,) world-to-camera, ``x_cam = R X + t``.
+    K, dist, image_size : the camera (OpenCV model, ``image_size = (w, h)``).
+    supersample : samples per pixel along each axis.
+    background : grey level or BGR for rays that hit nothing.
+    channels : 1 (grey) or 3 (BGR) in the output.
+    sensor : blur, exposure, noise; None renders the ideal image.
+
+    Returns
+    -------
+    (h, w) or (h, w, 3) uint8.
+    """
+    w, h = int(image_size[0]), int(image_size[1])
+    s = int(supersample)
+    rays_c, valid, omega = camera_rays(K, dist, (w, h), s)
+    R = np.asarray(R_cam_world, float)
+    t = np.asarray(t_cam_world, float).reshape(3)
+    centre = -R.T @ t
+    D = rays_c @ R                              # world directions, (N, 3)
+    n = len(D)
+    best = np.full(n, np.inf)
+    who = np.full(n, -1, np.int32)
+    for k, p in enumerate(prims):
+        tt = _hit(p, centre, D)
+        closer = tt < best
+        best[closer] = tt[closer]
+        who[closer] = k
+    who[~valid] = -1
+    bg = np.broadcast_to(np.asarray(background, np.float32), (3,))
+    colour = np.empty((n, 3), np.float32)
+    colour[:] = bg
+    for k in np.unique(who):
+        if k < 0:
+            continue
+        m = np.nonzero(who == k)[0]
+        colour[m] = _shade(prims[k], centre, D[m], best[m], omega[m])
+    img = colour.reshape(h, s, w, s, 3).mean(axis=(1, 3))
+    if channels == 1:
+        img = img @ np.array([0.114, 0.587, 0.299], np.float32)   # BGR to luma, as cv2
+    return _sense(img, sensor)
+
+
+def _hit(p: object, c: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """Distance along each unit ray to the primitive (inf on a miss)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if isinstance(p, Rect):
+            proj = D @ np.stack([p.normal, p.axis_u, p.axis_v], axis=1)   # (N, 3)
+            rel = c - p.origin
+            tt = -(rel @ p.normal) / proj[:, 0]
+            a = rel @ p.axis_u + tt * proj[:, 1]
+            b = rel @ p.axis_v + tt * proj[:, 2]
+            ok = (tt > 1e-6) & (a >= 0) & (a <= p.size_m[0]) & (b >= 0) & (b <= p.size_m[1])
+        elif isinstance(p, Disc):
+            dn = D @ p.normal
+            rel = c - p.centre
+            tt = -(rel @ p.normal) / dn
+            q = rel[None, :] + tt[:, None] * D
+            ok = (tt > 1e-6) & (np.einsum("ij,ij->i", q, q) <= p.radius_m ** 2)
+        elif isinstance(p, Sphere):
+            rel = c - p.centre
+            bq = D @ rel
+            disc = bq * bq - (rel @ rel - p.radius_m ** 2)
+            tt = -bq - np.sqrt(np.maximum(disc, 0.0))
+            ok = (disc >= 0) & (tt > 1e-6)
+        else:
+            raise TypeError(f"unknown primitive {type(p).__name__}")
+    return np.where(ok, tt, np.inf)
+
+
+def _shade(p: object, c: np.ndarray, D: np.ndarray, tt: np.ndarray,
+           omega: np.ndarray) -> np.ndarray:
+    if isinstance(p, Rect):
+        P = c + tt[:, None] * D
+        a = (P - p.origin) @ p.axis_u - p.tex_offset_m[0]
+        b = (P - p.origin) @ p.axis_v - p.tex_offset_m[1]
+        out = np.empty((len(D), 3), np.float32)
+        out[:] = np.asarray(p.border, np.float32)
+        if p.texture is not None:
+            col = a / p.texel_m - 0.5
+            row = b / p.texel_m - 0.5
+            inside = ((col >= -0.5) & (col <= p.texture.width - 0.5)
+                      & (row >= -0.5) & (row <= p.texture.height - 0.5))
+            cos = np.maximum(np.abs(D[inside] @ p.normal), 0.05)
+            lod = np.log2(np.maximum(tt[inside] * omega[inside] / (cos * p.texel_m), 1e-9))
+            out[inside] = p.texture.sample(col[inside], row[inside], lod)
+        return out * np.float32(p.shade)
+    if isinstance(p, Sphere):
+        col = np.asarray(p.colour, np.float32)
+        if p.emissive:
+            return np.broadcast_to(col, (len(D), 3)).copy()
+        normal = (c + tt[:, None] * D - p.centre) / p.radius_m
+        lam = np.clip(-np.einsum("ij,ij->i", normal, D), 0, 1).astype(np.float32)
+        return col * (0.55 + 0.45 * lam)[:, None]
+    if isinstance(p, Disc):
+        return np.broadcast_to(np.asarray(p.colour, np.float32), (len(D), 3)).copy()
+    raise TypeError(f"unknown primitive {type(p).__name__}")
+
+
+def _sense(img: np.ndarray, sensor: Sensor | None) -> np.ndarray:
+    if sensor is None:
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    img = img * np.float32(sensor.exposure)
+    if sensor.blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), sensor.blur_px, borderType=cv2.BORDER_REFLECT)
+    if sensor.noise_std > 0 or sensor.shot_noise > 0:
+        var = sensor.noise_std ** 2 + sensor.shot_noise * np.maximum(img, 0)
+        img = img + sensor.rng.standard_normal(img.shape, np.float32) * np.sqrt(var)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+# -- one flat texture (the early API for the intrinsics benchmarks) --------------------------
+def render_plane_view(
+    texture: np.ndarray, pixel_pitch_m: float, R_cam_plane: np.ndarray,
+    t_cam_plane: np.ndarray, K: np.ndarray, dist: np.ndarray | list | None,
+    image_size: tuple[int, int], *, supersample: int = 3, noise_std: float = 0.0,
+    blur_px: float = 0.0, background: float | tuple[float, ...] = 0.0, exposure: float = 1.0,
+    seed: int | None = 0,
+) -> np.ndarray:
+    """Render a flat texture (an LCD showing ``texture`` 1:1) through the distorted camera.
+
+    Plane frame: texture pixel ``(i, j)`` (row i, column j) is the square of side
+    ``pixel_pitch_m`` centred at ``((j + 0.5) p, (i + 0.5) p, 0)``; the texture covers
+    ``[0, W p] x [0, H p]`` on ``z = 0``. A plane point ``X_plane`` is seen at
+    ``cv2.projectPoints(X_plane, R_cam_plane, t_cam_plane, K, dist)``.
+
+    Parameters
+    ----------
+    texture : (H, W) grey or (H, W, 3) BGR uint8.
+    pixel_pitch_m : side of one texture pixel on the plane (m).
+    R_cam_plane, t_cam_plane : (3, 3), (3,) plane-to-camera, ``x_cam = R X_plane + t``.
+    K : (3, 3); dist : OpenCV distortion (4, 5, 8 or 12); image_size : (w, h).
+    supersample : samples per pixel per axis (anti-aliasing of the texture's outline).
+    noise_std : Gaussian read noise (grey levels); blur_px : Gaussian optical blur sigma (px).
+    background : grey or BGR where the plane is not seen; exposure : radiance gain.
+    seed : noise seed.
+
+    Returns
+    -------
+    (h, w) uint8 for a grey texture, (h, w, 3) for a colour one.
+    """
+    tex = np.asarray(texture)
+    mip = Mip(tex)
+    rect = Rect(origin=np.zeros(3), axis_u=(1, 0, 0), axis_v=(0, 1, 0),
+                size_m=(mip.width * pixel_pitch_m, mip.height * pixel_pitch_m),
+                texture=mip, texel_m=pixel_pitch_m, name="plane")
+    sensor = Sensor(blur_px=blur_px, exposure=exposure, noise_std=noise_std,
+                    rng=np.random.default_rng(seed))
+    grey = tex.ndim == 2
+    return render_primitives(
+        [rect], R_cam_plane, t_cam_plane, K, dist, image_size, supersample=supersample,
+        background=background, channels=1 if grey else 3, sensor=sensor)

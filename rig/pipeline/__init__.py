@@ -1,0 +1,1 @@
+"""The whole loop as resumable stages: intrinsics, extrinsics, SLAT, plan, apply, verify."""
