@@ -13,6 +13,7 @@ feature database ``DIR/pattern_features.npz`` (see :class:`PatternDB`).
 
 from __future__ import annotations
 
+import contextlib
 import io
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,10 +29,11 @@ __all__ = ["Pattern", "PatternDB", "build_db", "generate_pattern", "read_pattern
            "write_pattern"]
 
 DB_FILE = "pattern_features.npz"
-DB_VERSION = 2
+DB_VERSION = 4
 # Pattern pyramid levels (factor 2 each) whose SIFT features form the database: the camera sees
-# the pattern minified, by 1.5x to 12x at sensible distances.
-DB_LEVELS = (0, 1, 2, 3)
+# the pattern minified, by 1.5x to 12x at sensible distances (and the detector runs SIFT at half
+# the frame's resolution), so level 0's many fine features would never match.
+DB_LEVELS = (1, 2, 3, 4)
 
 
 @dataclass
@@ -94,7 +96,7 @@ class PatternDB:
     """SIFT features of a pattern, per pyramid level, in level-0 pattern pixel coordinates.
 
     ``xy`` (N, 2) float32, ``size`` (N,) keypoint diameter in level-0 pixels, ``level`` (N,)
-    int8, ``desc`` (N, 128) float32.
+    int8, ``desc`` (N, 128) float32 (SIFT's values are whole numbers 0-255; stored as uint8).
     """
 
     xy: np.ndarray
@@ -118,9 +120,8 @@ def build_db(pattern: Pattern, levels: tuple[int, ...] = DB_LEVELS) -> PatternDB
             if kps:
                 f = 2.0**level
                 pts = np.array([k.pt for k in kps], np.float64)
-                # pyrDown maps level-0 pixel centre x to (x - 0.5) / 2 + ... : centre of level
-                # pixel i is level-0 coordinate f * (i + 0.5) - 0.5.
-                xs.append((f * (pts + 0.5) - 0.5).astype(np.float32))
+                # cv2.pyrDown centres level pixel i on level-0 pixel 2 i.
+                xs.append((f * pts).astype(np.float32))
                 sizes.append(np.array([k.size for k in kps], np.float32) * f)
                 lv.append(np.full(len(kps), level, np.int8))
                 descs.append(desc.astype(np.float32))
@@ -155,8 +156,9 @@ def _fingerprint(pattern: Pattern) -> np.ndarray:
 
 def _write_db(path: Path, db: PatternDB, pattern: Pattern) -> None:
     buf = io.BytesIO()
-    np.savez_compressed(buf, xy=db.xy, size=db.size, level=db.level,
-                        desc=db.desc.astype(np.float16), fingerprint=_fingerprint(pattern))
+    desc = np.clip(np.round(db.desc), 0, 255).astype(np.uint8)
+    np.savez_compressed(buf, xy=db.xy, size=db.size, level=db.level, desc=desc,
+                        fingerprint=_fingerprint(pattern))
     write_bytes(path, buf.getvalue())
 
 
@@ -171,10 +173,8 @@ def load_db(pattern: Pattern) -> PatternDB:
         except (OSError, KeyError, ValueError):
             pass
         db = build_db(pattern)
-        try:
+        with contextlib.suppress(OSError):  # a read-only pattern folder: just don't cache
             _write_db(path, db, pattern)
-        except OSError:
-            pass
         return db
     return build_db(pattern)
 

@@ -29,6 +29,10 @@ from calibrate.refine import PatternPyramid, refine_points
 
 __all__ = ["PatternDetection", "PatternDetector"]
 
+# Stage timings are this thread's CPU time: on a shared machine wall time measures the
+# neighbours; with cv2.setNumThreads(1) this is the cost of a view.
+_clock = time.thread_time
+
 
 @dataclass
 class PatternDetection:
@@ -66,7 +70,7 @@ def _local_affine(src: np.ndarray, dst: np.ndarray, tree: cKDTree, query: np.nda
     # Weighted least squares, nearer neighbours count more.
     scale = np.maximum(dist[:, -1:], 1e-9)
     wt = np.exp(-((dist / scale) ** 2))[..., None]
-    X = np.concatenate([s, np.ones(s.shape[:2] + (1,))], axis=-1)
+    X = np.concatenate([s, np.ones((*s.shape[:2], 1))], axis=-1)
     XtX = np.einsum("mki,mkj->mij", X * wt, X) + 1e-9 * np.eye(3)
     XtY = np.einsum("mki,mkj->mij", X * wt, d)
     sol = np.linalg.solve(XtX, XtY)  # (M, 3, 2)
@@ -78,7 +82,8 @@ class PatternDetector:
 
     def __init__(self, pattern: Pattern, db: PatternDB | None = None, *,
                  coarse_levels: tuple[int, ...] = (1, 2, 3), coarse_features: int = 1500,
-                 ratio: float = 0.8, grid_px: float = 9.0, half_window: int = 6) -> None:
+                 ratio: float = 0.8, grid_px: float = 14.0, half_window: int = 6,
+                 max_field_px: float = 0.3) -> None:
         self.pattern = pattern
         self.db = db if db is not None else load_db(pattern)
         sel = np.isin(self.db.level, coarse_levels)
@@ -91,30 +96,31 @@ class PatternDetector:
         self.ratio = ratio
         self.grid_px = grid_px
         self.half_window = half_window
+        self.max_field_px = max_field_px
         self.pyramid = PatternPyramid(pattern.image)
 
     def detect(self, frame: np.ndarray) -> PatternDetection:
         """Correspondences of the pattern in ``frame`` ((h, w) grey or (h, w, 3) BGR)."""
-        t0 = time.perf_counter()
+        t0 = _clock()
         grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         if grey.dtype != np.uint8:
             grey = np.clip(grey, 0, 255).astype(np.uint8)
         small = cv2.pyrDown(grey)
         kps, desc = self._sift.detectAndCompute(small, None)
-        times = {"sift_s": time.perf_counter() - t0}
+        times = {"sift_s": _clock() - t0}
         empty = PatternDetection(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 3)), None, 0,
                                  times)
         if desc is None or len(kps) < 8:
             return empty
-        t1 = time.perf_counter()
+        t1 = _clock()
         pairs = self._matcher.knnMatch(desc.astype(np.float32), k=2)
         good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < self.ratio * p[1].distance]
-        times["match_s"] = time.perf_counter() - t1
+        times["match_s"] = _clock() - t1
         if len(good) < 12:
             return empty
-        img_pts = np.array([kps[m.queryIdx].pt for m in good], np.float64) * 2.0 + 0.5
+        img_pts = np.array([kps[m.queryIdx].pt for m in good], np.float64) * 2.0
         pat_pts = self._xy[[m.trainIdx for m in good]]
-        t2 = time.perf_counter()
+        t2 = _clock()
         H, mask = cv2.findHomography(pat_pts, img_pts, cv2.USAC_MAGSAC, 15.0, maxIters=2000,
                                      confidence=0.999)
         if H is None or mask.sum() < 12:
@@ -130,21 +136,28 @@ class PatternDetector:
             err = np.linalg.norm(pred - img_pts, axis=1)
             inl = err < max(3.0, 3.0 * np.median(err))
             pat_pts, img_pts = pat_pts[inl], img_pts[inl]
-        times["robust_s"] = time.perf_counter() - t2
+        times["robust_s"] = _clock() - t2
         n_matches = len(pat_pts)
         if n_matches < 12:
             return empty
-        t3 = time.perf_counter()
+        t3 = _clock()
         cand, cand_img, cand_A = self._guided_points(grey.shape, H, pat_pts, img_pts)
         if len(cand) == 0:
             return empty
         res = refine_points(grey, self.pyramid, cand, cand_img, cand_A,
                             half_window=self.half_window)
-        times["refine_s"] = time.perf_counter() - t3
-        times["total_s"] = time.perf_counter() - t0
-        pxy = cand[res.ok]
-        return PatternDetection(res.xy[res.ok], pxy, self.pattern.object_points(pxy), H,
-                                n_matches, times)
+        pxy, ixy = cand[res.ok], res.xy[res.ok]
+        # A point that converged to a wrong local minimum breaks the smooth field of its
+        # neighbours (one grid step apart, where lens distortion is all but affine).
+        if len(pxy) >= 12:
+            tree = cKDTree(pxy)
+            pred, _ = _local_affine(pxy, ixy, tree, pxy, 8, exclude_self=True)
+            err = np.linalg.norm(pred - ixy, axis=1)
+            inl = err < max(self.max_field_px, 4.0 * np.median(err))
+            pxy, ixy = pxy[inl], ixy[inl]
+        times["refine_s"] = _clock() - t3
+        times["total_s"] = _clock() - t0
+        return PatternDetection(ixy, pxy, self.pattern.object_points(pxy), H, n_matches, times)
 
     def _guided_points(self, shape: tuple[int, ...], H: np.ndarray, pat_pts: np.ndarray,
                        img_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -7,7 +7,9 @@ of them see. It is then checked:
 
 - reprojection: the triplet's RMS error must stay below ``max_rms_px``;
 - cycle consistency: each pair's own essential-matrix rotation must agree with the rotation the
-  triplet implies (``max_cycle_deg``), so one wrong pairwise geometry cannot hide in a triplet;
+  triplet implies (``max_cycle_deg``), so one wrong pairwise geometry cannot hide in a triplet
+  (the bound is loose because a narrow-baseline essential matrix alone is off by degrees; the
+  tight cycle check is between triplets, in :mod:`calibrate.registration`);
 - enough three-view points (``min_points``).
 
 A triplet that fails is kept with ``ok=False`` and the reason, so callers can report it.
@@ -122,7 +124,7 @@ def _obs(tracks: Tracks, cams: list[int]):
 
 def reconstruct_triplet(
     tracks: Tracks, tri: tuple[int, int, int], *, thresh_px: float = 1.0,
-    max_rms_px: float = 1.0, max_cycle_deg: float = 1.0, min_points: int = 20,
+    max_rms_px: float = 1.0, max_cycle_deg: float = 5.0, min_points: int = 20,
 ) -> Triplet:
     """Calibrated three-view reconstruction of cameras ``tri`` with its consistency checks."""
     cams = list(tri)

@@ -139,7 +139,7 @@ def image_size_of(data: bytes) -> tuple[int, int] | None:
 
 
 def decode_image(data: bytes, *, where: str = "") -> np.ndarray:
-    """Decode JPEG/PNG bytes to uint8 grey or BGR (``IMREAD_UNCHANGED``, 16-bit refused).
+    """Decode JPEG/PNG bytes to uint8 grey or BGR (grey stays grey; 16 bits become 8).
 
     Raises
     ------
@@ -153,6 +153,8 @@ def decode_image(data: bytes, *, where: str = "") -> np.ndarray:
 
 
 def _as_uint8_grey_or_bgr(image: np.ndarray, where: str) -> np.ndarray:
+    if image.dtype == np.uint16:   # 16-bit PNG: keep the top 8 bits, as cv2.imread does
+        image = (image >> 8).astype(np.uint8)
     if image.dtype != np.uint8:
         raise DeviceCommError(f"image is {image.dtype}, expected uint8", device=where or None)
     if image.ndim == 3 and image.shape[2] == 4:

@@ -20,6 +20,7 @@ worst the last CSV line is incomplete, which :class:`Recording` ignores with a w
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import logging
@@ -54,6 +55,7 @@ FRAMES_HEADER = ["index", "timestamp_ns", "file"]
 HEADS_HEADER = ["timestamp_ns", "head", "pan_deg", "tilt_deg"]
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
 _EXT = {"jpeg": "jpg", "png": "png"}
+_FILE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")
 
 
 @dataclass(frozen=True)
@@ -291,12 +293,16 @@ class RecordingWriter:
     path : the folder; created; an existing recording is refused unless ``overwrite``.
     image_format : ``"png"`` (lossless, slow) or ``"jpeg"`` for frames that come decoded.
     meta : stored under ``"meta"`` in ``recording.json``.
-    workers : encoder threads (OpenCV releases the GIL while encoding).
+    workers : frames encoded at once (OpenCV releases the GIL while encoding); about the
+        number of cores.
+    io_threads : files written at once. Each image is fsynced (atomic_write), which can take
+        tens of ms on a busy disk; several writers in flight keep that off the frame rate.
     """
 
     def __init__(self, path: str | os.PathLike, *, image_format: str = "png",
                  meta: dict | None = None, workers: int = 2, max_pending: int = 16,
-                 jpeg_quality: int = 95, png_level: int = 1, overwrite: bool = False) -> None:
+                 jpeg_quality: int = 95, png_level: int = 1, overwrite: bool = False,
+                 io_threads: int = 8) -> None:
         if image_format not in _EXT:
             raise UsageError(f"image format must be png or jpeg, got {image_format!r}")
         self.path = Path(path)
@@ -308,8 +314,10 @@ class RecordingWriter:
         self.meta = dict(meta or {})
         self._enc = {"jpeg_quality": jpeg_quality, "png_level": png_level}
         self._cams: dict[str, _CameraLog] = {}
-        self._pool = ThreadPoolExecutor(max_workers=max(1, workers),
+        self._encoders = threading.BoundedSemaphore(max(1, workers))
+        self._pool = ThreadPoolExecutor(max_workers=max(1, workers) + max(1, io_threads),
                                         thread_name_prefix="rec-writer")
+        max_pending = max(max_pending, workers + io_threads)
         self._slots = threading.BoundedSemaphore(max(1, max_pending))
         self._heads: io.TextIOWrapper | None = None
         self._last_sync = time.monotonic()
@@ -324,8 +332,11 @@ class RecordingWriter:
         with self._lock:
             self._add_camera(name, width, height)
 
-    def write(self, frame: Frame) -> None:
-        """Queue ``frame`` for writing (blocks while ``max_pending`` frames are in flight)."""
+    def write(self, frame: Frame, *, file: str | None = None) -> None:
+        """Queue ``frame`` for writing (blocks while ``max_pending`` frames are in flight).
+
+        ``file`` names the image file in the camera folder (default ``<index>.png|jpg``).
+        """
         if self._closed:
             raise RigError("recording writer is closed", where=str(self.path))
         w, h = frame.size
@@ -338,7 +349,10 @@ class RecordingWriter:
                 raise RigError(f"frame {frame.index} is {w}x{h}, the camera recorded "
                                f"{cam.width}x{cam.height} so far", where=frame.camera)
             enc = frame.encoding if frame.encoded is not None else self.image_format
-            file = f"{frame.index:06d}.{_EXT.get(enc or '', 'png')}"
+            if file is None:
+                file = f"{frame.index:06d}.{_EXT.get(enc or '', 'png')}"
+            elif not _FILE.match(file):
+                raise UsageError(f"frame file name {file!r}: expected a plain file name")
         self._slots.acquire()
         try:
             fut = self._pool.submit(self._store, cam.folder / file, frame)
@@ -420,7 +434,8 @@ class RecordingWriter:
     def _store(self, path: Path, frame: Frame) -> None:
         data = frame.encoded
         if data is None:
-            data = encode_image(frame.image, self.image_format, **self._enc)
+            with self._encoders:   # CPU-bound: at most `workers` at once
+                data = encode_image(frame.image, self.image_format, **self._enc)
         write_bytes(path, data)
 
     def _commit(self, cam: _CameraLog, *, wait: bool) -> None:
@@ -434,12 +449,13 @@ class RecordingWriter:
         self._maybe_sync()
 
     def _maybe_sync(self) -> None:
+        # fsync can take tens of ms: never in the caller's (a camera loop's) thread
         now = time.monotonic()
-        if now - self._last_sync > 1.0:
+        if now - self._last_sync > 1.0 and not self._closed:
             self._last_sync = now
-            for f in [c.csv for c in self._cams.values()] + [self._heads]:
-                if f is not None and not f.closed:
-                    os.fsync(f.fileno())
+            fds = [f.fileno() for f in [c.csv for c in self._cams.values()] + [self._heads]
+                   if f is not None and not f.closed]
+            self._pool.submit(_fsync_all, fds)
 
     def _write_manifest(self) -> None:
         cams = {n: {"width": c.width, "height": c.height}
@@ -447,6 +463,12 @@ class RecordingWriter:
         doc: dict[str, Any] = {"format": FORMAT, "version": VERSION, "cameras": cams,
                                "meta": self.meta}
         write_json(self.path / MANIFEST, doc)
+
+
+def _fsync_all(fds: list[int]) -> None:
+    for fd in fds:
+        with contextlib.suppress(OSError):   # closed meanwhile: close() fsyncs itself
+            os.fsync(fd)
 
 
 def fut_result(fut: Future, path: Path) -> None:

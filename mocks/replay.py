@@ -1,8 +1,10 @@
 """``replay://REC#cam0``: a camera that plays back one camera of a recording folder.
 
-URL parameters: ``realtime=1`` paces frames at their recorded timestamps (default: as fast as
+URL parameters (before the fragment or after it: ``replay://REC#cam0?realtime=1`` works):
+``realtime=1`` paces frames at their recorded timestamps (default: as fast as
 they are consumed); ``loop=1`` starts again at the end instead of raising
-:class:`~drivers.camera.EndOfStream`. The fragment names the camera; it may be left out
+:class:`~drivers.camera.EndOfStream` (indices and timestamps keep increasing across loops, so
+the stream looks like one long recording). The fragment names the camera; it may be left out
 when the recording holds exactly one.
 
 Frames keep their recorded index and timestamp, and the stored bytes are handed over as
@@ -14,8 +16,10 @@ dropped frame (an index gap). A broken manifest or CSV fails on open with a one-
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
+from urllib.parse import parse_qsl
 
 import numpy as np
 
@@ -41,7 +45,11 @@ _flag.__name__ = "flag (0/1)"
 
 
 def open_url(url: DeviceUrl) -> ReplayCamera:
-    """Open ``replay://PATH#camera[?realtime=1&loop=1]``."""
+    """Open ``replay://PATH#camera[?realtime=1&loop=1]`` (the query may also come first)."""
+    if "?" in url.fragment:   # "#cam0?realtime=1": parameters written after the fragment
+        frag, _, q = url.fragment.partition("?")
+        url = dataclasses.replace(url, fragment=frag,
+                                  query={**url.query, **dict(parse_qsl(q, keep_blank_values=True))})
     url.check_keys({"realtime", "loop"})
     if not url.path:
         raise UsageError("expected replay://PATH_TO_RECORDING#camera", where=url.raw)
@@ -70,14 +78,23 @@ class ReplayCamera(Camera):
         self._pos = 0
         self._t0: tuple[int, int] | None = None   # (first recorded stamp, host monotonic)
         self.frames_skipped = 0
+        self._loops = 0
+        self._good_this_pass = False
+        self._index_offset = 0
+        self._stamp_offset = 0
 
     def _grab(self, timeout_s: float) -> tuple[np.ndarray | None, int | None, bytes | None]:
         while True:
             if self._pos >= len(self.records):
-                if not self.loop or not self.records or self.frames_skipped >= len(self.records):
+                if not self.loop or not self._good_this_pass:   # (a pass of only bad frames)
                     raise EndOfStream(f"{self.url}: end of the recording "
                                       f"({len(self.records)} frames)")
-                self._pos, self._t0, self._last_index = 0, None, None
+                # continue the stream: indices and stamps keep increasing over the loops
+                self._pos, self._loops, self._good_this_pass = 0, self._loops + 1, False
+                first, last = self.records[0], self.records[-1]
+                period = (last.timestamp_ns - first.timestamp_ns) // max(1, len(self.records) - 1)
+                self._index_offset += last.index - first.index + 1
+                self._stamp_offset += last.timestamp_ns - first.timestamp_ns + max(period, 1)
             rec = self.records[self._pos]
             self._pos += 1
             try:
@@ -95,10 +112,12 @@ class ReplayCamera(Camera):
                             self.name, rec.index, rec.path, image.shape[1], image.shape[0],
                             self.info.width, self.info.height)
                 continue
+            self._good_this_pass = True
+            stamp_ns = rec.timestamp_ns + self._stamp_offset
             if self.realtime:
-                self._pace(rec.timestamp_ns)
-            self._next_index = rec.index
-            return image, rec.timestamp_ns, data
+                self._pace(stamp_ns)
+            self._next_index = rec.index + self._index_offset
+            return image, stamp_ns, data
 
     def _pace(self, stamp_ns: int) -> None:
         now = time.monotonic_ns()

@@ -30,7 +30,8 @@ from drivers.validate import (
     vector,
 )
 
-__all__ = ["CameraConfig", "CoverageConfig", "RigConfig", "RoomConfig", "load_config"]
+__all__ = ["CameraConfig", "CoverageConfig", "RigConfig", "RoomConfig", "TrackingConfig",
+           "load_config"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,10 @@ class CameraConfig:
     url: str
     head: str | None = None
     intrinsics: Path | None = None  # a known intrinsics JSON (skips that stage)
+    # Tape-measure facts about the mount: they put the calibrated rig into the room frame
+    # (position) and give SLAT its known height and tilt below the horizon.
+    position_m: np.ndarray | None = None   # (3,) approximate camera centre in the room
+    tilt_deg: float | None = None          # optical axis below the horizon at the head's zero
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,20 @@ class CalibrationConfig:
 
 
 @dataclass(frozen=True)
+class TrackingConfig:
+    """The marker carried through the room for SLAT."""
+
+    marker: str = "170-10"             # HSV hue range (track.marker.MarkerSpec.parse); red
+    marker_height_m: float = 1.0       # the marker's (known) height above the floor
+    step_s: float = 0.25               # one SLAT time step
+    steps: int = 160
+    method: str = "bk"                 # kf | bk | batch
+    clique_size: int = 3
+    pixel_noise_std: float = 1.0       # detection noise (px)
+    velocity_noise_std: float = 0.05   # std of the velocity change per step (m)
+
+
+@dataclass(frozen=True)
 class RigConfig:
     path: Path
     name: str
@@ -75,10 +94,11 @@ class RigConfig:
     calibration: CalibrationConfig
     heads: dict[str, HeadConfig] = field(default_factory=dict)
     cameras: dict[str, CameraConfig] = field(default_factory=dict)
-    scene: str | None = None   # simulated rigs: the scene the sim:// cameras render
+    scene: str | None = None   # simulated rigs: the world the sim:// cameras render
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
 
-_TOP = {"rig", "room", "coverage", "calibration", "heads", "cameras"}
+_TOP = {"rig", "room", "coverage", "calibration", "tracking", "heads", "cameras"}
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
 
 
@@ -134,7 +154,31 @@ def _parse(doc: Mapping, p: Path, at: Where) -> RigConfig:
     used = [c.head for c in cameras.values() if c.head]
     for h in {h for h in used if used.count(h) > 1}:
         raise (at / "cameras").error(f"head {h!r} carries more than one camera")
-    return RigConfig(p, name, state, room, coverage, calibration, heads, cameras, scene)
+    tracking = _tracking(mapping(doc.get("tracking", {}), at / "tracking"), at / "tracking")
+    return RigConfig(p, name, state, room, coverage, calibration, heads, cameras, scene,
+                     tracking)
+
+
+def _tracking(t: Mapping, at: Where) -> TrackingConfig:
+    d = TrackingConfig()
+    _known(t, {"marker", "marker_height_m", "step_s", "steps", "method", "clique_size",
+               "pixel_noise_std", "velocity_noise_std"}, at)
+    marker = string(t.get("marker", d.marker), at / "marker")
+    if not re.match(r"^\d+-\d+(:\d+(:\d+)?)?$", marker):
+        raise (at / "marker").expected("an HSV hue range HLO-HHI[:SMIN[:VMIN]], e.g. '170-10'",
+                                       marker)
+    return TrackingConfig(
+        marker=marker,
+        marker_height_m=number(t.get("marker_height_m", d.marker_height_m),
+                               at / "marker_height_m", min=0),
+        step_s=number(t.get("step_s", d.step_s), at / "step_s", positive=True),
+        steps=integer(t.get("steps", d.steps), at / "steps", min=2),
+        method=choice(t.get("method", d.method), at / "method", ("kf", "bk", "batch")),
+        clique_size=integer(t.get("clique_size", d.clique_size), at / "clique_size", min=1),
+        pixel_noise_std=number(t.get("pixel_noise_std", d.pixel_noise_std),
+                               at / "pixel_noise_std", positive=True),
+        velocity_noise_std=number(t.get("velocity_noise_std", d.velocity_noise_std),
+                                  at / "velocity_noise_std", positive=True))
 
 
 def _room(value: Any, at: Where) -> RoomConfig:
@@ -232,7 +276,7 @@ def _camera(name: str, value: Any, at: Where, heads: Mapping, base: Path) -> Cam
     if not _NAME.match(name):
         raise at.error("camera names start with a letter and hold letters, digits, _ or -")
     c = mapping(value, at)
-    _known(c, {"url", "head", "intrinsics"}, at)
+    _known(c, {"url", "head", "intrinsics", "position_m", "tilt_deg"}, at)
     if "url" not in c:
         raise (at / "url").error("missing required field")
     url = string(c["url"], at / "url")
@@ -247,7 +291,9 @@ def _camera(name: str, value: Any, at: Where, heads: Mapping, base: Path) -> Cam
     if "intrinsics" in c:
         intr = Path(string(c["intrinsics"], at / "intrinsics"))
         intr = intr if intr.is_absolute() else base / intr
-    return CameraConfig(name, url, head, intr)
+    pos = vector(c["position_m"], at / "position_m", 3) if "position_m" in c else None
+    tilt = number(c["tilt_deg"], at / "tilt_deg", min=-90, max=90) if "tilt_deg" in c else None
+    return CameraConfig(name, url, head, intr, pos, tilt)
 
 
 def _known(d: Mapping, allowed: set[str], at: Where) -> None:

@@ -23,11 +23,14 @@ def test_help_lists_commands():
 
 
 def test_every_command_has_help():
-    for name in _subcommands():
-        proc = run_rig(name, "--help")
-        assert proc.returncode == 0, (name, proc.stderr)
-        assert "usage: rig " + name in proc.stdout, name
-        assert len(proc.stdout.splitlines()) >= 4, name
+    # In-process: one subprocess per command would cost seconds for nothing more.
+    parser = build_parser()
+    action = next(a for a in parser._actions if a.dest == "command")
+    for name, sub in action.choices.items():
+        text = sub.format_help()
+        assert text.startswith("usage: rig " + name), name
+        assert sub.description and len(sub.description) > 20, f"{name}: no description"
+        assert "--json" in text and "--debug" in text, name
 
 
 def test_unknown_command_is_one_line_exit_2():

@@ -122,7 +122,7 @@ def _read_observations(path: Path, names: list[str]):
             if ti < 0 or not (np.isfinite(ui) and np.isfinite(vi)):
                 raise FormatError(f"expected t >= 0 and finite u, v, got {row!r}",
                                   file=str(path), line=line)
-            cam.append(index[choice(row[1], at / "camera", names)])
+            cam.append(index[choice(row[1], Where(str(path), "camera", line=line), names)])
             t.append(ti)
             uv.append((ui, vi))
     t_arr = np.asarray(t, dtype=np.int64)
@@ -142,7 +142,7 @@ def write_scenario(folder: str | Path, sc: Scenario) -> None:
                            "tilt_deg": float(np.rad2deg(c.tilt_rad))}
                        for n, c in sc.cameras.items()}, **sc.extra}
     names = sc.camera_names
-    lines = ["t,camera,u,v"] + [f"{t},{names[c]},{u!r},{v!r}"
+    lines = ["t,camera,u,v"] + [f"{t},{names[c]},{float(u)!r},{float(v)!r}"
                                 for t, c, (u, v) in zip(sc.t, sc.cam, sc.uv)]
     write_text(d / "observations.csv", "\n".join(lines) + "\n")
     write_json(d / "scenario.json", doc)

@@ -45,8 +45,8 @@ class Register:
 
     def from_si(self, value: float) -> int:
         if self.scale == 1.0 and self.offset == 0.0:
-            return int(round(value))
-        return int(round((value - self.offset) / self.scale))
+            return round(value)
+        return round((value - self.offset) / self.scale)
 
     def decode(self, data: bytes | bytearray | list[int]) -> int:
         """Little-endian raw value from ``size`` bytes, sign-extended when ``signed``."""
@@ -69,20 +69,22 @@ class ControlTable:
     no_load_speed_rad_s: float      # at the recommended voltage (e-manual specifications)
     nominal_voltage_v: float
 
+    def __post_init__(self) -> None:
+        # lookups happen several times per control cycle: index once
+        object.__setattr__(self, "_by_name", {r.name: r for r in self.registers})
+        object.__setattr__(self, "_by_address", {r.address: r for r in self.registers})
+
     def __getitem__(self, name: str) -> Register:
-        for r in self.registers:
-            if r.name == name:
-                return r
-        raise KeyError(f"{self.model_name} has no register {name!r}")
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"{self.model_name} has no register {name!r}") from None
 
     def __contains__(self, name: str) -> bool:
-        return any(r.name == name for r in self.registers)
+        return name in self._by_name
 
     def at(self, address: int) -> Register | None:
-        for r in self.registers:
-            if r.address == address:
-                return r
-        return None
+        return self._by_address.get(address)
 
     def names(self) -> list[str]:
         return [r.name for r in self.registers]

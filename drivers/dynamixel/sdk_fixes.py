@@ -19,6 +19,14 @@ Each fix has a test in ``tests/test_heads_sdk_fixes.py`` that shows the SDK's ow
    bus decodes each register by its signedness (``Register.decode``) instead.
 6. **A stuck busy flag.** ``is_using`` stays True when an exception (a vanished port) escapes
    mid-packet, after which every call returns ``COMM_PORT_BUSY``; :func:`release` clears it.
+7. **Reply length not checked.** ``readRx`` slices the parameters without comparing the status
+   packet's length with the length asked for: a late status packet of an earlier request (same
+   id) is taken as the answer, with bytes of its CRC as data. The bus checks the length and
+   retries after letting the line settle (:func:`settle`).
+8. **Sync read timeout.** ``syncReadTx`` allows ``(11 + L) * N`` byte times: nothing for the
+   instruction itself nor for N return delays (N x 0.5 ms by default) - with a realistic
+   latency setting 8 servos at 57,600 bps time out every time. The bus sets the timeout from
+   :func:`sync_read_timeout_ms`.
 """
 
 from __future__ import annotations
@@ -33,10 +41,12 @@ from dynamixel_sdk.protocol2_packet_handler import (
     Protocol2PacketHandler,
 )
 
-__all__ = ["PacketHandler", "PortHandler", "release", "stuff"]
+__all__ = ["PacketHandler", "PortHandler", "release", "settle", "stuff", "sync_read_timeout_ms"]
 
 # Blocking read slice: long enough not to spin, short against any packet timeout.
 _READ_SLICE_S = 0.002
+RETURN_DELAY_MAX_MS = 0.508      # Return Delay Time register at its maximum (254 * 2 us)
+INSTRUCTION_BYTES = 14           # a read instruction on the wire before the reply starts
 
 
 def stuff(packet: list[int]) -> list[int]:
@@ -63,7 +73,7 @@ def stuff(packet: list[int]) -> list[int]:
 class PacketHandler(Protocol2PacketHandler):
     """Protocol 2.0 packet handler with byte stuffing that reaches the wire (fix 1)."""
 
-    def addStuffing(self, packet):  # noqa: N802 - SDK name
+    def addStuffing(self, packet):
         packet[:] = stuff(packet)
         return packet
 
@@ -75,18 +85,36 @@ class PortHandler(sdk.PortHandler):
         super().__init__(port_name)
         self.latency_ms = float(latency_ms)
 
-    def setupPort(self, cflag_baud):  # noqa: N802 - SDK name
+    def setupPort(self, cflag_baud):
         ok = super().setupPort(cflag_baud)
         self.ser.timeout = _READ_SLICE_S
         return ok
 
-    def setPacketTimeout(self, packet_length):  # noqa: N802 - SDK name
+    def setPacketTimeout(self, packet_length):
+        # The SDK's formula counts only the reply bytes; the instruction's own transmission
+        # and the servo's Return Delay Time (up to 0.508 ms) come on top, which its 32 ms of
+        # latency allowance used to hide. Sync reads set their own timeout (see the bus).
         self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = (self.tx_time_per_byte * packet_length
-                               + 2.0 * self.latency_ms + 2.0)
+        self.packet_timeout = (self.tx_time_per_byte * (packet_length + INSTRUCTION_BYTES)
+                               + RETURN_DELAY_MAX_MS + 2.0 * self.latency_ms + 2.0)
 
-    def getCurrentTime(self):  # noqa: N802 - SDK name
+    def getCurrentTime(self):
         return time.monotonic_ns() / 1e6
+
+
+def sync_read_timeout_ms(port: sdk.PortHandler, n_servos: int, length: int,
+                         latency_ms: float) -> float:
+    """Timeout of a Sync Read: instruction + N status packets + N return delays + latency."""
+    tx_bytes = 14 + n_servos
+    rx_bytes = n_servos * (11 + length)
+    return (port.tx_time_per_byte * (tx_bytes + rx_bytes) + n_servos * RETURN_DELAY_MAX_MS
+            + 2.0 * latency_ms + 2.0)
+
+
+def settle(port: sdk.PortHandler, latency_ms: float) -> None:
+    """After a timeout or a corrupt packet: wait for stray bytes, then drop them."""
+    time.sleep((2.0 * latency_ms + 2.0 + 30 * port.tx_time_per_byte) / 1000.0)
+    port.clearPort()
 
 
 def release(port: sdk.PortHandler) -> None:

@@ -14,7 +14,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["check_dist", "distort", "pixel_grid", "project_points", "undistort_pixels"]
+__all__ = ["check_dist", "distort", "distort_jacobian", "normalised_to_pixels", "pixel_grid",
+           "project_points", "undistort_pixels"]
 
 
 def check_dist(dist: np.ndarray | list | None) -> np.ndarray:
@@ -48,6 +49,39 @@ def distort(xy: np.ndarray, dist: np.ndarray | list | None) -> np.ndarray:
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r4
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + s3 * r2 + s4 * r4
     return np.stack([xd, yd], axis=-1)
+
+
+def distort_jacobian(
+    xy: np.ndarray, dist: np.ndarray | list | None,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`distort` and its Jacobian, for Newton's method.
+
+    Returns
+    -------
+    xyd : (N, 2) distorted normalised coordinates.
+    (dxd_dx, dxd_dy, dyd_dx, dyd_dy) : four (N,) arrays.
+    """
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = check_dist(dist)
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    num = 1 + k1 * r2 + k2 * r4 + k3 * r4 * r2
+    den = 1 + k4 * r2 + k5 * r4 + k6 * r4 * r2
+    radial = num / den
+    # d radial / d r2, then the chain rule through d r2 / dx = 2x, d r2 / dy = 2y.
+    drad = ((k1 + 2 * k2 * r2 + 3 * k3 * r4) * den - num * (k4 + 2 * k5 * r2 + 3 * k6 * r4)) \
+        / (den * den)
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r4
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + s3 * r2 + s4 * r4
+    gx = 2 * drad * x
+    gy = 2 * drad * y
+    sx = 2 * s1 + 4 * s2 * r2
+    sy = 2 * s3 + 4 * s4 * r2
+    a = radial + x * gx + 2 * p1 * y + 6 * p2 * x + sx * x
+    b = x * gy + 2 * p1 * x + 2 * p2 * y + sx * y
+    c = y * gx + 2 * p1 * x + 2 * p2 * y + sy * x
+    e = radial + y * gy + 6 * p1 * y + 2 * p2 * x + sy * y
+    return np.stack([xd, yd], axis=-1), (a, b, c, e)
 
 
 def project_points(
@@ -97,7 +131,7 @@ def pixel_grid(image_size: tuple[int, int], supersample: int = 1) -> np.ndarray:
 
 def undistort_pixels(
     uv: np.ndarray, K: np.ndarray, dist: np.ndarray | list | None, *, tol_px: float = 1e-6,
-    newton_steps: int = 4,
+    newton_steps: int = 8,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact inverse of the forward model: pixels to ideal normalised coordinates.
 
@@ -115,7 +149,9 @@ def undistort_pixels(
     K = np.asarray(K, float)
     d = check_dist(dist)
     uv = np.asarray(uv, float).reshape(-1, 2)
-    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+    # A few fixed iterations of OpenCV's own inverse get close; Newton on the exact forward
+    # model then converges quadratically. Only the not-yet-converged points are iterated.
+    crit = (cv2.TERM_CRITERIA_COUNT, 8, 0.0)
     dist_cv = d if np.any(d[8:]) else d[:8]
     xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist_cv, criteria=crit).reshape(-1, 2)
     xy = np.where(np.isfinite(xy), xy, 0.0)
@@ -123,17 +159,20 @@ def undistort_pixels(
     yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
     xd = (uv[:, 0] - K[0, 2]) / K[0, 0]
     target = np.stack([xd, yd], axis=-1)
-    h = 1e-7
     det = np.ones(len(uv))
+    active = np.arange(len(uv))
+    stop = 1e-3 * tol_px / max(K[0, 0], K[1, 1])
     for _ in range(newton_steps):
-        f = distort(xy, d) - target
-        jx = (distort(xy + [h, 0], d) - distort(xy - [h, 0], d)) / (2 * h)  # d f / d x, (N, 2)
-        jy = (distort(xy + [0, h], d) - distort(xy - [0, h], d)) / (2 * h)
-        det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
-        safe = np.where(np.abs(det) > 1e-12, det, 1e-12)
-        dx = (jy[:, 1] * f[:, 0] - jy[:, 0] * f[:, 1]) / safe
-        dy = (-jx[:, 1] * f[:, 0] + jx[:, 0] * f[:, 1]) / safe
-        xy = xy - np.stack([dx, dy], axis=-1)
+        f, (a, b, c, e) = distort_jacobian(xy[active], d)   # J = [[a, b], [c, e]]
+        f -= target[active]
+        det_a = a * e - b * c
+        det[active] = det_a
+        safe = np.where(np.abs(det_a) > 1e-12, det_a, 1e-12)
+        xy[active, 0] -= (e * f[:, 0] - b * f[:, 1]) / safe
+        xy[active, 1] -= (a * f[:, 1] - c * f[:, 0]) / safe
+        active = active[np.abs(f).max(axis=1) > stop]
+        if active.size == 0:
+            break
     err_px = np.linalg.norm(normalised_to_pixels(distort(xy, d), K) - uv, axis=1)
     valid = (err_px < tol_px) & (det > 0) & np.all(np.isfinite(xy), axis=1)
     return xy, valid

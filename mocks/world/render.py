@@ -24,8 +24,8 @@ import numpy as np
 from mocks.world.optics import check_dist, pixel_grid, project_points, undistort_pixels
 
 __all__ = [
-    "Disc", "Mip", "Rect", "Sensor", "Sphere", "camera_rays", "project_points",
-    "render_plane_view", "render_primitives",
+    "Disc", "Mip", "Rays", "Rect", "Sensor", "Sphere", "bounding_sphere", "camera_rays",
+    "project_points", "render_plane_view", "render_primitives",
 ]
 
 
@@ -120,7 +120,8 @@ class Rect:
     ``0 <= a <= size_m[0]``, ``0 <= b <= size_m[1]``. The texture covers
     ``tex_offset_m + [0, W texel_m] x [0, H texel_m]``; texture pixel (i, j) is the square whose
     centre is at ``tex_offset_m + ((j + 0.5) texel_m, (i + 0.5) texel_m)``. Outside the texture
-    the rectangle shows ``border`` (an LCD bezel).
+    the rectangle shows ``border`` (an LCD bezel); so does its back when ``one_sided`` (the
+    front is seen by viewers on the side opposite to ``normal = axis_u x axis_v``).
     """
 
     origin: np.ndarray                      # (3,) world
@@ -132,6 +133,7 @@ class Rect:
     tex_offset_m: tuple[float, float] = (0.0, 0.0)
     border: tuple[float, ...] = (0.0, 0.0, 0.0)   # BGR 0..255
     shade: float = 1.0                      # lighting factor (1: emissive/fully lit)
+    one_sided: bool = False                 # seen from behind (+normal side): border only
     name: str = ""
 
     def __post_init__(self) -> None:
@@ -197,40 +199,102 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 # -- rays ------------------------------------------------------------------------------------
+TILE_PX = 16   # rays are grouped in square tiles so primitives can be culled per tile
+
+
+@dataclass(frozen=True)
+class Rays:
+    """The rays of one camera, grouped in tiles of ``TILE_PX`` pixels (all samples inside).
+
+    Attributes
+    ----------
+    d : (N, 3) unit directions in the camera frame, tile-major order.
+    valid : (N,) bool, False where the lens model has no exact inverse.
+    omega : (N,) angular size of a sample (rad), for texture filtering.
+    order : (N,) index of each ray in the row-major (h*s, w*s) sample grid.
+    starts : (T + 1,) the tile ``k`` holds rays ``starts[k]:starts[k + 1]``.
+    axis : (T, 3) unit axis of each tile's bounding cone; half_angle : (T,) its half angle.
+    """
+
+    d: np.ndarray
+    valid: np.ndarray
+    omega: np.ndarray
+    order: np.ndarray
+    starts: np.ndarray
+    axis: np.ndarray
+    half_angle: np.ndarray
+    d_soa: np.ndarray       # (3, N) the same directions, one contiguous row per component
+
+
 @functools.lru_cache(maxsize=16)
-def _rays_cached(key: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _rays_cached(key: tuple) -> Rays:
     K = np.array(key[0]).reshape(3, 3)
     dist = np.array(key[1])
-    image_size, s = key[2], key[3]
-    uv = pixel_grid(image_size, s).reshape(-1, 2)
+    (w, h), s = key[2], key[3]
+    uv = pixel_grid((w, h), s).reshape(-1, 2)
     xy, valid = undistort_pixels(uv, K, dist)
     d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     # Angular size of one sample: the larger of the distances to the next sample on each axis.
-    grid = d.reshape(image_size[1] * s, image_size[0] * s, 3)
+    grid = d.reshape(h * s, w * s, 3)
     gx = np.linalg.norm(np.gradient(grid, axis=1), axis=2)
     gy = np.linalg.norm(np.gradient(grid, axis=0), axis=2)
     omega = np.maximum(gx, gy).reshape(-1)
-    for arr in (d, valid, omega):
+    # Tile-major order: sort samples by (tile row, tile column).
+    ts = TILE_PX * s
+    rr, cc = np.divmod(np.arange(h * s * w * s), w * s)
+    ntx = -(-w * s // ts)
+    tile = (rr // ts) * ntx + cc // ts
+    order = np.argsort(tile, kind="stable")
+    counts = np.bincount(tile, minlength=int(tile.max()) + 1)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    d, valid, omega = d[order], valid[order], omega[order]
+    axis = np.add.reduceat(d, starts[:-1], axis=0)
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    cosang = np.einsum("ij,ij->i", d, np.repeat(axis, counts, axis=0))
+    half = np.arccos(np.clip(np.minimum.reduceat(cosang, starts[:-1]), -1, 1))
+    rays = Rays(d, valid, omega, order, starts, axis, half + omega.max(),
+                np.ascontiguousarray(d.T))
+    for arr in (d, valid, omega, order, starts, axis, rays.d_soa):
         arr.setflags(write=False)
-    return d.astype(np.float64), valid, omega
+    return rays
 
 
 def camera_rays(
     K: np.ndarray, dist: np.ndarray | list | None, image_size: tuple[int, int],
     supersample: int = 1,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit rays in the camera frame for every sample of the supersampled grid (cached).
-
-    Returns
-    -------
-    rays : (h*s*w*s, 3) unit directions, row-major over the sample grid.
-    valid : (N,) bool, False where the lens model has no exact inverse.
-    omega : (N,) angular size of a sample (rad), for texture filtering.
-    """
+) -> Rays:
+    """The rays of every sample of the supersampled pixel grid (cached per camera)."""
     key = (tuple(np.asarray(K, float).ravel().tolist()), tuple(check_dist(dist).tolist()),
            (int(image_size[0]), int(image_size[1])), int(supersample))
     return _rays_cached(key)
+
+
+def bounding_sphere(p: object) -> tuple[np.ndarray, float]:
+    """Centre (3,) and radius of a sphere enclosing the primitive."""
+    if isinstance(p, Rect):
+        half = 0.5 * (p.size_m[0] * p.axis_u + p.size_m[1] * p.axis_v)
+        return p.origin + half, float(np.linalg.norm(half))
+    if isinstance(p, (Sphere, Disc)):
+        return p.centre, float(p.radius_m)
+    raise TypeError(f"unknown primitive {type(p).__name__}")
+
+
+def _candidates(rays: Rays, centre_cam: np.ndarray, radius: float) -> slice | np.ndarray | None:
+    """Rays whose tile's cone may meet the sphere: a slice (all), an index array, or None."""
+    dist = float(np.linalg.norm(centre_cam))
+    if dist <= radius:
+        return slice(None)
+    ang = np.arccos(np.clip(rays.axis @ centre_cam / dist, -1, 1))
+    hit = ang <= rays.half_angle + np.arcsin(radius / dist) + 1e-9
+    if hit.all():
+        return slice(None)
+    tiles = np.nonzero(hit)[0]
+    if tiles.size == 0:
+        return None
+    lo, hi = rays.starts[tiles], rays.starts[tiles + 1]
+    lens = hi - lo
+    return np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
 
 
 # -- the ray caster --------------------------------------------------------------------------
@@ -258,20 +322,32 @@ def render_primitives(
     """
     w, h = int(image_size[0]), int(image_size[1])
     s = int(supersample)
-    rays_c, valid, omega = camera_rays(K, dist, (w, h), s)
+    rays = camera_rays(K, dist, (w, h), s)
     R = np.asarray(R_cam_world, float)
     t = np.asarray(t_cam_world, float).reshape(3)
     centre = -R.T @ t
-    D = rays_c @ R                              # world directions, (N, 3)
-    n = len(D)
+    # World directions as three contiguous component arrays: (N, 3) @ (3, 3) products are
+    # slow in numpy, scaled sums of contiguous vectors are fast.
+    dc = rays.d_soa
+    D = tuple(dc[0] * float(R[0, k]) + dc[1] * float(R[1, k]) + dc[2] * float(R[2, k])
+              for k in range(3))
+    n = len(D[0])
     best = np.full(n, np.inf)
     who = np.full(n, -1, np.int32)
     for k, p in enumerate(prims):
-        tt = _hit(p, centre, D)
-        closer = tt < best
-        best[closer] = tt[closer]
-        who[closer] = k
-    who[~valid] = -1
+        c_w, rad = bounding_sphere(p)
+        idx = _candidates(rays, R @ c_w + t, rad)
+        if idx is None:
+            continue
+        tt = _hit(p, centre, _take(D, idx))
+        sub_best = best[idx]
+        closer = tt < sub_best
+        sub_best[closer] = tt[closer]
+        best[idx] = sub_best
+        sub_who = who[idx]
+        sub_who[closer] = k
+        who[idx] = sub_who
+    who[~rays.valid] = -1
     bg = np.broadcast_to(np.asarray(background, np.float32), (3,))
     colour = np.empty((n, 3), np.float32)
     colour[:] = bg
@@ -279,33 +355,46 @@ def render_primitives(
         if k < 0:
             continue
         m = np.nonzero(who == k)[0]
-        colour[m] = _shade(prims[k], centre, D[m], best[m], omega[m])
-    img = colour.reshape(h, s, w, s, 3).mean(axis=(1, 3))
+        colour[m] = _shade(prims[k], centre, _take(D, m), best[m], rays.omega[m])
+    grid = np.empty_like(colour)
+    grid[rays.order] = colour
+    img = grid.reshape(h * s, w * s, 3)
+    if s > 1:   # exact box filter for an integer factor
+        img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
     if channels == 1:
         img = img @ np.array([0.114, 0.587, 0.299], np.float32)   # BGR to luma, as cv2
     return _sense(img, sensor)
 
 
-def _hit(p: object, c: np.ndarray, D: np.ndarray) -> np.ndarray:
+Dirs = tuple  # (x, y, z): three (N,) arrays of unit ray directions in the world
+
+
+def _take(D: Dirs, idx: slice | np.ndarray) -> Dirs:
+    return D if isinstance(idx, slice) else (D[0][idx], D[1][idx], D[2][idx])
+
+
+def _dot(D: Dirs, v: np.ndarray) -> np.ndarray:
+    return D[0] * float(v[0]) + D[1] * float(v[1]) + D[2] * float(v[2])
+
+
+def _hit(p: object, c: np.ndarray, D: Dirs) -> np.ndarray:
     """Distance along each unit ray to the primitive (inf on a miss)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         if isinstance(p, Rect):
-            proj = D @ np.stack([p.normal, p.axis_u, p.axis_v], axis=1)   # (N, 3)
             rel = c - p.origin
-            tt = -(rel @ p.normal) / proj[:, 0]
-            a = rel @ p.axis_u + tt * proj[:, 1]
-            b = rel @ p.axis_v + tt * proj[:, 2]
+            tt = float(-(rel @ p.normal)) / _dot(D, p.normal)
+            a = float(rel @ p.axis_u) + tt * _dot(D, p.axis_u)
+            b = float(rel @ p.axis_v) + tt * _dot(D, p.axis_v)
             ok = (tt > 1e-6) & (a >= 0) & (a <= p.size_m[0]) & (b >= 0) & (b <= p.size_m[1])
         elif isinstance(p, Disc):
-            dn = D @ p.normal
             rel = c - p.centre
-            tt = -(rel @ p.normal) / dn
-            q = rel[None, :] + tt[:, None] * D
-            ok = (tt > 1e-6) & (np.einsum("ij,ij->i", q, q) <= p.radius_m ** 2)
+            tt = float(-(rel @ p.normal)) / _dot(D, p.normal)
+            q2 = sum((float(rel[k]) + tt * D[k]) ** 2 for k in range(3))
+            ok = (tt > 1e-6) & (q2 <= p.radius_m ** 2)
         elif isinstance(p, Sphere):
             rel = c - p.centre
-            bq = D @ rel
-            disc = bq * bq - (rel @ rel - p.radius_m ** 2)
+            bq = _dot(D, rel)
+            disc = bq * bq - float(rel @ rel - p.radius_m ** 2)
             tt = -bq - np.sqrt(np.maximum(disc, 0.0))
             ok = (disc >= 0) & (tt > 1e-6)
         else:
@@ -313,32 +402,38 @@ def _hit(p: object, c: np.ndarray, D: np.ndarray) -> np.ndarray:
     return np.where(ok, tt, np.inf)
 
 
-def _shade(p: object, c: np.ndarray, D: np.ndarray, tt: np.ndarray,
+def _shade(p: object, c: np.ndarray, D: Dirs, tt: np.ndarray,
            omega: np.ndarray) -> np.ndarray:
+    n = len(tt)
     if isinstance(p, Rect):
-        P = c + tt[:, None] * D
-        a = (P - p.origin) @ p.axis_u - p.tex_offset_m[0]
-        b = (P - p.origin) @ p.axis_v - p.tex_offset_m[1]
-        out = np.empty((len(D), 3), np.float32)
+        rel = c - p.origin
+        a = float(rel @ p.axis_u - p.tex_offset_m[0]) + tt * _dot(D, p.axis_u)
+        b = float(rel @ p.axis_v - p.tex_offset_m[1]) + tt * _dot(D, p.axis_v)
+        out = np.empty((n, 3), np.float32)
         out[:] = np.asarray(p.border, np.float32)
         if p.texture is not None:
             col = a / p.texel_m - 0.5
             row = b / p.texel_m - 0.5
             inside = ((col >= -0.5) & (col <= p.texture.width - 0.5)
                       & (row >= -0.5) & (row <= p.texture.height - 0.5))
-            cos = np.maximum(np.abs(D[inside] @ p.normal), 0.05)
+            dn = _dot(D, p.normal)
+            if p.one_sided:   # the front faces viewers on the -normal side
+                inside &= dn > 0
+            cos = np.maximum(np.abs(dn[inside]), 0.05)
             lod = np.log2(np.maximum(tt[inside] * omega[inside] / (cos * p.texel_m), 1e-9))
             out[inside] = p.texture.sample(col[inside], row[inside], lod)
         return out * np.float32(p.shade)
     if isinstance(p, Sphere):
         col = np.asarray(p.colour, np.float32)
         if p.emissive:
-            return np.broadcast_to(col, (len(D), 3)).copy()
-        normal = (c + tt[:, None] * D - p.centre) / p.radius_m
-        lam = np.clip(-np.einsum("ij,ij->i", normal, D), 0, 1).astype(np.float32)
+            return np.broadcast_to(col, (n, 3)).copy()
+        # Lit from the viewer: brightness follows the cosine between the normal and the ray.
+        rel = c - p.centre
+        lam = -sum((float(rel[k]) + tt * D[k]) * D[k] for k in range(3)) / p.radius_m
+        lam = np.clip(lam, 0, 1).astype(np.float32)
         return col * (0.55 + 0.45 * lam)[:, None]
     if isinstance(p, Disc):
-        return np.broadcast_to(np.asarray(p.colour, np.float32), (len(D), 3)).copy()
+        return np.broadcast_to(np.asarray(p.colour, np.float32), (n, 3)).copy()
     raise TypeError(f"unknown primitive {type(p).__name__}")
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from drivers.errors import UsageError
 from rig.cli.common import add_command, emit, positive_float
 from rig.coverage.instance import read_instance, write_plan
 
@@ -15,20 +16,54 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
         description="Choose each camera's pan/tilt to maximise (weighted, M-fold) coverage of the\n"
                     "room grid (Hörster & Lienhart section 3). Small instances are solved exactly\n"
                     "(proven optimal); large ones within a reported upper bound.",
-        epilog="example: rig plan room.json --out plan.json --time-limit 30",
+        epilog="examples:\n  rig plan room.json --out plan.json --time-limit 30\n"
+               "  rig plan --rig rig.toml --out plan.json --picture coverage.png\n"
+               "then: rig apply plan.json --rig rig.toml",
     )
-    p.add_argument("instance", help="coverage instance JSON (design section 4)")
+    p.add_argument("instance", nargs="?", help="coverage instance JSON (design section 4)")
+    p.add_argument("--rig", metavar="CONFIG",
+                   help="build the instance from a calibrated rig config instead")
+    p.add_argument("--intrinsics", metavar="DIR",
+                   help="with --rig: folder of <camera>.json (default: the state folder's)")
+    p.add_argument("--extrinsics", metavar="FILE",
+                   help="with --rig: extrinsics JSON (default: the state folder's)")
+    p.add_argument("--picture", metavar="PNG",
+                   help="also draw coverage before/after (top view) into this PNG")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the search (default 0)")
     p.add_argument("--out", required=True, help="plan JSON to write")
     p.add_argument("--time-limit", type=positive_float, default=60.0, metavar="S",
                    help="seconds the solver may use (default 60)")
 
 
 def run(args: argparse.Namespace) -> int:
-    instance = read_instance(args.instance)
     from rig.coverage.solve import solve
+    from rig.progress import progress
 
-    plan = solve(instance, time_limit_s=args.time_limit)
+    if getattr(args, "rig", None):
+        from rig.coverage.from_rig import instance_from_rig
+
+        instance = instance_from_rig(args.rig, intrinsics=args.intrinsics,
+                                     extrinsics=args.extrinsics)
+    elif args.instance:
+        instance = read_instance(args.instance)
+    else:
+        raise UsageError("give a coverage INSTANCE file or --rig CONFIG (see 'rig plan --help')")
+    bar = iter(progress(range(len(instance.cameras)), desc="visibility",
+                        total=len(instance.cameras)))
+
+    def tick(done: int, total: int) -> None:
+        next(bar, None)
+
+    plan = solve(instance, time_limit_s=args.time_limit, seed=args.seed, progress=tick)
+    next(bar, None)
     write_plan(args.out, plan)
-    emit(args, plan, f"coverage {plan['coverage']:.4f} ({plan['covered']}/{plan['total']}), "
-                     f"optimal: {plan['optimal']}; wrote {args.out}")
+    if args.picture:
+        from rig.viz_coverage import coverage_picture
+
+        coverage_picture(instance, plan, args.picture)
+    ub = plan["upper_bound"]
+    bound = "proven optimal" if plan["optimal"] else (
+        f"upper bound {ub:.4f}" if ub is not None else "no bound")
+    emit(args, plan, f"coverage {plan['coverage']:.4f} ({plan['covered']}/{plan['total']} "
+                     f"points), was {plan['initial_coverage']:.4f}; {bound}; wrote {args.out}")
     return 0

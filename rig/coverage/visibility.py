@@ -1,11 +1,12 @@
 """The visibility table g^n(alpha, beta, p) of Hörster & Lienhart eq. 34, vectorised.
 
 Geometry (design section 3, paper eqs. 19-30): with ``X_c = Ry(beta) @ Rx(alpha) @ R0 @ (X - c)``
-a camera sees X when ``0 < z_c <= range``, ``|x_c| <= tan(hfov/2) z_c``, ``|y_c| <= tan(vfov/2) z_c``
-(and, beyond the paper, when no obstacle box blocks the line of sight).
+a camera sees X when ``0 < z_c <= range``, ``|x_c| <= tan(hfov/2) z_c`` and
+``|y_c| <= tan(vfov/2) z_c`` (and, beyond the paper, when no obstacle box blocks the line of
+sight).
 
-The table is stored compactly for the solvers: points that exactly the same set of (camera, pose)
-pairs sees are merged into one *class* whose weight is the sum of its points' weights (this is
+The table is stored compactly for the solvers: points that the same set of (camera, pose) pairs
+sees are merged into one *class* whose weight is the sum of its points' weights (this is
 exact for every objective here: coverage depends on a point only through that set), and the
 class that no pose sees is dropped (it only counts in the total).
 """
@@ -50,10 +51,37 @@ def pose_rotation(R0: np.ndarray, pan_rad: float, tilt_rad: float) -> np.ndarray
 def in_view(D: np.ndarray, R: np.ndarray, tan_h: float, tan_v: float,
             range_m: float) -> np.ndarray:
     """(P,) bool: offsets ``D = X - c`` (P, 3) inside the pyramid of rotation R (3, 3)."""
-    x = R[0, 0] * D[:, 0] + R[0, 1] * D[:, 1] + R[0, 2] * D[:, 2]
-    y = R[1, 0] * D[:, 0] + R[1, 1] * D[:, 1] + R[1, 2] * D[:, 2]
-    z = R[2, 0] * D[:, 0] + R[2, 1] * D[:, 1] + R[2, 2] * D[:, 2]
-    return (z > 0) & (z <= range_m) & (np.abs(x) <= tan_h * z) & (np.abs(y) <= tan_v * z)
+    cols = _Offsets(D)
+    mask = np.zeros(D.shape[0], dtype=bool)
+    mask[visible_indices(cols, R, tan_h, tan_v, range_m)] = True
+    return mask
+
+
+class _Offsets:
+    """Offsets X - c split into contiguous columns, with their lengths."""
+
+    def __init__(self, D: np.ndarray) -> None:
+        self.x = np.ascontiguousarray(D[:, 0])
+        self.y = np.ascontiguousarray(D[:, 1])
+        self.z = np.ascontiguousarray(D[:, 2])
+        self.norm = np.sqrt(self.x * self.x + self.y * self.y + self.z * self.z)
+
+
+def visible_indices(D: _Offsets, R: np.ndarray, tan_h: float, tan_v: float,
+                    range_m: float) -> np.ndarray:
+    """Indices of the offsets inside the pyramid of rotation R (3, 3).
+
+    Inside the pyramid ``|X_c|^2 <= z_c^2 (1 + tan_h^2 + tan_v^2)``, so depth is computed first
+    and x_c, y_c only where ``z_c`` passes that cone test (with a margin: it only skips work);
+    every value is computed elementwise exactly as in the full test.
+    """
+    z = R[2, 0] * D.x + R[2, 1] * D.y + R[2, 2] * D.z
+    cos_cone = (1.0 - 1e-6) / np.sqrt(1.0 + tan_h * tan_h + tan_v * tan_v)
+    idx = np.flatnonzero((z > 0) & (z <= range_m) & (z >= cos_cone * D.norm - 1e-9))
+    dx, dy, dz, zs = D.x[idx], D.y[idx], D.z[idx], z[idx]
+    x = R[0, 0] * dx + R[0, 1] * dy + R[0, 2] * dz
+    y = R[1, 0] * dx + R[1, 1] * dy + R[1, 2] * dz
+    return idx[(np.abs(x) <= tan_h * zs) & (np.abs(y) <= tan_v * zs)]
 
 
 def fov_from_intrinsics(K: np.ndarray, image_size: tuple[int, int]) -> tuple[float, float]:
@@ -180,7 +208,11 @@ def build_table(instance: CoverageInstance,
     rows: list[np.ndarray] = []
     pan_deg: list[np.ndarray] = []
     tilt_deg: list[np.ndarray] = []
-    packed: list[np.ndarray] = []
+    # Two independent 64-bit sums of random words over the poses that see a point: points with
+    # equal signatures are merged (a collision needs 128 random bits to agree: p < 1e-28).
+    rng = np.random.default_rng(12345)
+    h1 = np.zeros(kp.shape[0], dtype=np.uint64)
+    h2 = np.zeros(kp.shape[0], dtype=np.uint64)
     for i, name in enumerate(names):
         cam = instance.cameras[name]
         pd, td = _poses(np.asarray(cam.pan_deg, float), np.asarray(cam.tilt_deg, float))
@@ -194,18 +226,22 @@ def build_table(instance: CoverageInstance,
         cand = np.flatnonzero(np.einsum("ij,ij->i", D_all, D_all) <= reach2)
         if instance.obstacles and cand.size:
             cand = cand[line_of_sight(cam.position, kp[cand], instance.obstacles)]
-        D = D_all[cand]
-        seen = np.zeros((pd.size, kp.shape[0]), dtype=bool)
+        D = _Offsets(D_all[cand])
+        r1 = rng.integers(0, 2 ** 63, size=pd.size, dtype=np.uint64) * np.uint64(2) + 1
+        r2 = rng.integers(0, 2 ** 63, size=pd.size, dtype=np.uint64) * np.uint64(2) + 1
         for k in range(pd.size):
             R = pose_rotation(cam.R0, np.deg2rad(pd[k]), np.deg2rad(td[k]))
-            seen[k, cand] = in_view(D, R, tan_h, tan_v, cam.range_m)
-            rows.append(np.flatnonzero(seen[k]).astype(np.int32))
-        packed.append(np.packbits(seen, axis=0).T)               # (P_keep, ceil(K_n / 8))
+            idx = cand[visible_indices(D, R, tan_h, tan_v, cam.range_m)].astype(np.int32)
+            rows.append(idx)
+            h1[idx] += r1[k]
+            h2[idx] += r2[k]
         if progress is not None:
             progress(i + 1, len(names))
     offsets = np.concatenate([[0], np.cumsum([p.size for p in pan_deg])]).astype(np.int64)
-    sig = np.ascontiguousarray(np.concatenate(packed, axis=1)) if packed else np.zeros((0, 0))
-    point_cls_keep, reps = _classes(sig)
+    seen = np.zeros(kp.shape[0], dtype=bool)
+    for r in rows:
+        seen[r] = True
+    point_cls_keep, reps = _classes(h1, h2, seen)
     # Keep one entry per class in each row (all members of a class share their rows).
     is_rep = np.zeros(kp.shape[0], dtype=bool)
     is_rep[reps] = True
@@ -229,32 +265,19 @@ def build_table(instance: CoverageInstance,
         min_cameras=int(instance.min_cameras))
 
 
-def _classes(sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Group rows of ``sig`` (P, B) uint8 that are byte-for-byte equal.
+def _classes(h1: np.ndarray, h2: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Group points by signature (h1, h2); points no pose sees get class -1.
 
-    Returns (P,) class per row (-1 for all-zero rows: seen by no pose) and (J,) one
-    representative row per class. Exact: rows are sorted by a hash and then compared in full, so
-    unequal rows are never merged (a hash collision only splits a class, which is harmless).
+    Returns (P,) class per point and (J,) one representative point per class.
     """
-    P = sig.shape[0]
-    if P == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    B = sig.shape[1]
-    pad = (-B) % 8
-    words = np.pad(sig, ((0, 0), (0, pad))).view(np.uint64)        # (P, W)
-    rng = np.random.default_rng(12345)
-    mult = rng.integers(1, 2 ** 63, size=words.shape[1], dtype=np.uint64) | np.uint64(1)
-    with np.errstate(over="ignore"):
-        h = (words * mult).sum(axis=1, dtype=np.uint64)
-    order = np.argsort(h, kind="stable")
-    s = words[order]
-    new = np.ones(P, dtype=bool)
-    new[1:] = np.any(s[1:] != s[:-1], axis=1)
-    cls_sorted = np.cumsum(new) - 1
-    cls = np.empty(P, dtype=np.int64)
-    cls[order] = cls_sorted
-    first = order[new]                                              # (J0,) representatives
-    zero = ~np.any(words[first] != 0, axis=1)
-    remap = np.cumsum(~zero) - 1
-    remap[zero] = -1
-    return remap[cls], first[~zero]
+    P = h1.size
+    cls = np.full(P, -1, dtype=np.int64)
+    idx = np.flatnonzero(seen)
+    if idx.size == 0:
+        return cls, np.zeros(0, np.int64)
+    order = np.lexsort((h2[idx], h1[idx]))
+    s1, s2 = h1[idx][order], h2[idx][order]
+    new = np.ones(idx.size, dtype=bool)
+    new[1:] = (s1[1:] != s1[:-1]) | (s2[1:] != s2[:-1])
+    cls[idx[order]] = np.cumsum(new) - 1
+    return cls, idx[order][new]

@@ -1,0 +1,81 @@
+"""Independent evaluator: the coverage design section 3 gives for one pose per camera.
+
+Written apart from the solvers on purpose (no table, no point classes, no pre-filters, its own
+occlusion test): a plan's claimed coverage is checked against this.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from drivers.errors import FormatError
+from rig.coverage.instance import CoverageInstance
+
+__all__ = ["evaluate", "evaluate_plan"]
+
+
+def _sees(inst_cam, pan_deg: float, tilt_deg: float, X: np.ndarray) -> np.ndarray:
+    a, b = np.deg2rad(tilt_deg), np.deg2rad(pan_deg)
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), np.sin(a)], [0.0, -np.sin(a), np.cos(a)]])
+    Ry = np.array([[np.cos(b), 0.0, -np.sin(b)], [0.0, 1.0, 0.0], [np.sin(b), 0.0, np.cos(b)]])
+    R = Ry @ Rx @ inst_cam.R0
+    D = X - inst_cam.position
+    xc = R[0, 0] * D[:, 0] + R[0, 1] * D[:, 1] + R[0, 2] * D[:, 2]
+    yc = R[1, 0] * D[:, 0] + R[1, 1] * D[:, 1] + R[1, 2] * D[:, 2]
+    zc = R[2, 0] * D[:, 0] + R[2, 1] * D[:, 1] + R[2, 2] * D[:, 2]
+    th, tv = np.tan(inst_cam.hfov_rad / 2), np.tan(inst_cam.vfov_rad / 2)
+    return (zc > 0) & (zc <= inst_cam.range_m) & (np.abs(xc) <= th * zc) & (np.abs(yc) <= tv * zc)
+
+
+def _blocked(c: np.ndarray, X: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(P,) the open segment c -> X passes through the open box (lo, hi)."""
+    t0 = np.zeros(X.shape[0])
+    t1 = np.ones(X.shape[0])
+    for k in range(3):
+        d = X[:, k] - c[k]
+        par = d == 0
+        inside = lo[k] < c[k] < hi[k]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta = (lo[k] - c[k]) / d
+            tb = (hi[k] - c[k]) / d
+        enter = np.where(par, -np.inf if inside else np.inf, np.minimum(ta, tb))
+        leave = np.where(par, np.inf if inside else -np.inf, np.maximum(ta, tb))
+        t0 = np.maximum(t0, enter)
+        t1 = np.minimum(t1, leave)
+    return t0 < t1
+
+
+def evaluate(inst: CoverageInstance, poses: Mapping[str, tuple[float, float]]) -> dict:
+    """Coverage of ``poses`` (camera -> (pan_deg, tilt_deg)); every camera needs a pose.
+
+    Returns ``{"coverage", "covered", "total", "covered_weight", "total_weight", "seen_by"}``,
+    ``seen_by`` (P,) the number of cameras that see each point (0 for excluded points).
+    """
+    X = inst.grid()
+    w = np.ones(X.shape[0]) if inst.weights is None else np.asarray(inst.weights, float)
+    counts = np.zeros(X.shape[0], dtype=np.int64)
+    valid = np.ones(X.shape[0], dtype=bool)
+    for lo, hi in inst.obstacles:
+        valid &= ~np.all((lo < X) & (hi > X), axis=1)
+    for name, cam in inst.cameras.items():
+        if name not in poses:
+            raise FormatError(f"no pose for camera {name!r}")
+        pan, tilt = poses[name]
+        sees = _sees(cam, pan, tilt, X)
+        for lo, hi in inst.obstacles:
+            sees &= ~_blocked(cam.position, X, lo, hi)
+        counts += sees & valid
+    covered = valid & (counts >= inst.min_cameras)
+    tw = float(w[valid].sum())
+    cw = float(w[covered].sum())
+    return {"coverage": cw / tw if tw > 0 else 0.0, "covered": int(covered.sum()),
+            "total": int(valid.sum()), "covered_weight": cw, "total_weight": tw,
+            "seen_by": np.where(valid, counts, 0)}
+
+
+def evaluate_plan(inst: CoverageInstance, plan: Mapping) -> dict:
+    """:func:`evaluate` on a plan document's ``poses``."""
+    poses = {n: (float(p["pan_deg"]), float(p["tilt_deg"])) for n, p in plan["poses"].items()}
+    return evaluate(inst, poses)

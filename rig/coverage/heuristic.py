@@ -1,0 +1,245 @@
+"""Large-instance solver: greedy start, exact best-response local search, perturbation restarts.
+
+One pose per camera (a partition matroid) and M-fold coverage. The moves are cheap because the
+objective is linear in one camera's choice once the others are fixed: with ``cnt`` the number of
+the *other* cameras that see each class, camera n's pose k covers
+``covered_by_others + sum_j W_j [cnt_j == M - 1] A[n,k,j]`` -- one sparse matrix-vector
+product gives the exact value of every pose of camera n.
+
+* Greedy (M = 1: the classic 1/2-approximation for a partition matroid; M >= 2: greedy on the
+  fractional credit ``min(cnt, M) / M``, since no single camera completes an M-fold point).
+* Local search: best response camera by camera until no camera improves, then pair moves
+  (two cameras that see common points re-chosen jointly, exactly) until no pair improves.
+* Iterated local search until the deadline: re-choose a random camera and a neighbour at random
+  (or by the Lagrangian prices of :mod:`rig.coverage.bound` when given), repair by local search,
+  keep the result when it is not worse.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from rig.coverage.visibility import VisibilityTable
+
+__all__ = ["PAIR_MAX_NNZ", "Search", "greedy", "local_search", "solve_heuristic"]
+
+PAIR_MAX_NNZ = 4_000_000
+
+
+@dataclass
+class Search:
+    """A choice (one local pose index per camera) with its class counts, kept consistent."""
+
+    table: VisibilityTable
+    choice: np.ndarray
+    cnt: np.ndarray = field(init=False)
+    blocks: list[sp.csr_matrix] = field(init=False)
+
+    def __post_init__(self) -> None:
+        T = self.table
+        self.blocks = [T.block(n) for n in range(T.n_cameras)]
+        self.choice = np.asarray(self.choice, dtype=np.int64).copy()
+        self.cnt = T.counts_of(self.choice).astype(np.int64)
+
+    @property
+    def value(self) -> float:
+        return float(self.table.weights[self.cnt >= self.table.min_cameras].sum())
+
+    def row(self, n: int, k: int) -> np.ndarray:
+        b = self.blocks[n]
+        return b.indices[b.indptr[k]:b.indptr[k + 1]]
+
+    def set(self, n: int, k: int) -> None:
+        if k == self.choice[n]:
+            return
+        self.cnt[self.row(n, self.choice[n])] -= 1
+        self.cnt[self.row(n, k)] += 1
+        self.choice[n] = k
+
+    def gains(self, n: int) -> np.ndarray:
+        """(K_n,) covered weight with camera n at each pose, minus what the others cover."""
+        M = self.table.min_cameras
+        cnt = self.cnt.copy()
+        cnt[self.row(n, self.choice[n])] -= 1
+        v = np.where(cnt == M - 1, self.table.weights, 0.0)
+        return self.blocks[n] @ v
+
+    def best_response(self, n: int, rng: np.random.Generator | None = None) -> bool:
+        """Move camera n to its best pose; True if the value went up."""
+        g = self.gains(n)
+        cur = g[self.choice[n]]
+        best = g.max()
+        if best <= cur + 1e-9 * max(1.0, abs(cur)):
+            return False
+        ties = np.flatnonzero(g >= best - 1e-12 * max(1.0, abs(best)))
+        self.set(n, int(ties[0] if rng is None else rng.choice(ties)))
+        return True
+
+    def pair_move(self, a: int, b: int) -> bool:
+        """Re-choose cameras a and b jointly (exactly); True if the value went up."""
+        M = self.table.min_cameras
+        W = self.table.weights
+        cnt = self.cnt.copy()
+        cnt[self.row(a, self.choice[a])] -= 1
+        cnt[self.row(b, self.choice[b])] -= 1
+        e1 = np.where(cnt == M - 1, W, 0.0)          # need one more camera
+        e2 = np.where(cnt == M - 2, W, 0.0)          # need both
+        d = e2 - e1
+        nz = np.flatnonzero(d)
+        Ba, Bb = self.blocks[a], self.blocks[b]
+        val = (Ba @ e1)[:, None] + (Bb @ e1)[None, :]
+        if nz.size:
+            Ca = Ba[:, nz]
+            Cb = Bb[:, nz]
+            val = val + (Ca.multiply(d[nz][None, :]) @ Cb.T).toarray()
+        cur = val[self.choice[a], self.choice[b]]
+        ka, kb = np.unravel_index(int(np.argmax(val)), val.shape)
+        if val[ka, kb] <= cur + 1e-9 * max(1.0, abs(cur)):
+            return False
+        self.set(a, int(ka))
+        self.set(b, int(kb))
+        return True
+
+
+def greedy(table: VisibilityTable, rng: np.random.Generator | None = None,
+           order_noise: float = 0.0) -> np.ndarray:
+    """Greedy start: repeatedly give the camera whose best pose adds most its pose.
+
+    ``order_noise`` > 0 perturbs the gains multiplicatively (randomised restarts).
+    """
+    T = table
+    M = T.min_cameras
+    blocks = [T.block(n) for n in range(T.n_cameras)]
+    cnt = np.zeros(T.A.shape[1], dtype=np.int64)
+    choice = np.zeros(T.n_cameras, dtype=np.int64)
+    free = list(range(T.n_cameras))
+    while free:
+        v = np.where(cnt < M, T.weights, 0.0)
+        if M == 1:
+            v = np.where(cnt == 0, T.weights, 0.0)
+        best = (-np.inf, -1, -1)
+        for n in free:
+            g = blocks[n] @ v
+            if order_noise > 0 and rng is not None:
+                g = g * (1.0 + order_noise * rng.random(g.size))
+            k = int(np.argmax(g))
+            if g[k] > best[0]:
+                best = (g[k], n, k)
+        _, n, k = best
+        choice[n] = k
+        b = blocks[n]
+        cnt[b.indices[b.indptr[k]:b.indptr[k + 1]]] += 1
+        free.remove(n)
+    return choice
+
+
+def overlap_graph(table: VisibilityTable) -> list[np.ndarray]:
+    """Per camera, the other cameras that can see a class in common (any poses)."""
+    T = table
+    N = T.n_cameras
+    cam_of_row = np.repeat(np.arange(N), np.diff(T.offsets))
+    S = sp.csr_matrix((np.ones(T.A.shape[0]), (cam_of_row, np.arange(T.A.shape[0]))),
+                      shape=(N, T.A.shape[0])) @ T.A          # (N, J) poses of n seeing j
+    S.data[:] = 1.0
+    O = (S @ S.T).toarray()
+    np.fill_diagonal(O, 0)
+    return [np.flatnonzero(O[n] > 0) for n in range(N)]
+
+
+def repair(s: Search, dirty: list[int], neighbours: list[np.ndarray], deadline: float,
+           rng: np.random.Generator | None = None) -> None:
+    """Best responses from a work list: only cameras whose neighbours moved are re-examined.
+
+    A camera's best response depends only on the counts of classes it can see, which change
+    only when a camera sharing some of them moves; when the list is empty no single camera can
+    improve (the same local optimum a full sweep reaches, at a fraction of the cost).
+    """
+    queue = deque(dirty)
+    queued = set(dirty)
+    while queue and time.monotonic() < deadline:
+        n = queue.popleft()
+        queued.discard(n)
+        if s.best_response(n, rng):
+            for m in neighbours[n]:
+                if m not in queued:
+                    queue.append(int(m))
+                    queued.add(int(m))
+
+
+def local_search(s: Search, deadline: float, pairs: bool = True,
+                 neighbours: list[np.ndarray] | None = None,
+                 rng: np.random.Generator | None = None) -> None:
+    """Best responses until none improves, then pair moves (if asked) until none improves."""
+    N = s.table.n_cameras
+    while time.monotonic() < deadline:
+        improved = False
+        order = np.arange(N) if rng is None else rng.permutation(N)
+        for n in order:
+            improved |= s.best_response(int(n), rng)
+        if improved:
+            continue
+        if not pairs or neighbours is None:
+            return
+        for a in (np.arange(N) if rng is None else rng.permutation(N)):
+            for b in neighbours[a]:
+                if b > a and s.pair_move(int(a), int(b)):
+                    improved = True
+                if time.monotonic() >= deadline:
+                    return
+        if not improved:
+            return
+
+
+def solve_heuristic(table: VisibilityTable, time_limit_s: float, seed: int = 0,
+                    init: np.ndarray | None = None,
+                    stop_at: float | None = None) -> tuple[np.ndarray, float, dict]:
+    """Best choice found within ``time_limit_s`` (and its covered weight, and statistics).
+
+    ``stop_at``: stop as soon as the value reaches it (a proven upper bound).
+    """
+    t0 = time.monotonic()
+    deadline = t0 + time_limit_s
+    rng = np.random.default_rng(seed)
+    T = table
+    neighbours = overlap_graph(T)
+    starts = [greedy(T)] if init is None else [np.asarray(init), greedy(T)]
+    best_choice, best_val = None, -np.inf
+    # Pair moves cost a sparse product per pair: worth it on mid-size tables only.
+    pairs = T.A.nnz <= PAIR_MAX_NNZ
+    for c in starts:
+        s = Search(T, c)
+        local_search(s, deadline, pairs=pairs, neighbours=neighbours)
+        if s.value > best_val:
+            best_choice, best_val = s.choice.copy(), s.value
+    stats = {"greedy_value": None, "restarts": 0, "accepted": 0}
+    s = Search(T, best_choice)
+    stats["after_local_search"] = best_val
+    N = T.n_cameras
+    while time.monotonic() < deadline:
+        if stop_at is not None and best_val >= stop_at - 1e-9:
+            break
+        stats["restarts"] += 1
+        saved = s.choice.copy()
+        n = int(rng.integers(N))
+        group = [n]
+        if neighbours[n].size:
+            group.append(int(rng.choice(neighbours[n])))
+        for m in group:
+            s.set(m, int(rng.integers(T.n_poses(m))))
+        dirty = sorted({int(m) for g in group for m in (g, *neighbours[g])})
+        repair(s, dirty, neighbours, deadline, rng)
+        if s.value >= best_val - 1e-12:
+            if s.value > best_val + 1e-12:
+                # a new best: polish it with pair moves too
+                local_search(s, deadline, pairs=pairs, neighbours=neighbours)
+                stats["accepted"] += 1
+            best_val, best_choice = s.value, s.choice.copy()
+        else:
+            for m in range(N):
+                s.set(m, int(saved[m]))
+    return best_choice, best_val, stats

@@ -1,0 +1,122 @@
+"""``solve(instance, time_limit_s) -> plan``: the entry point of ``rig plan``.
+
+Strategy (measured in docs/benchmarks/coverage.md):
+
+1. Build the visibility table (design section 3 with occlusion; points merged into classes).
+2. Small instances (the table has few nonzeros): the compact MILP with HiGHS, proven optimal.
+3. Otherwise, or when the MILP runs out of time: greedy + local search + perturbation restarts
+   for about half of the remaining time, then the Lagrangian bound (projected subgradient), then
+   the search again with whatever time is left.
+
+``optimal`` is true only when proven (HiGHS at zero gap, or a bound the found coverage reaches);
+``upper_bound`` is a proven bound on the coverage any poses from the candidate samples can reach.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from rig.coverage.bound import dual_value, lagrangian_bound
+from rig.coverage.evaluate import evaluate
+from rig.coverage.heuristic import solve_heuristic
+from rig.coverage.instance import CoverageInstance
+from rig.coverage.milp import solve_milp
+from rig.coverage.visibility import VisibilityTable, build_table
+
+__all__ = ["MILP_MAX_NNZ", "plan_from_choice", "solve"]
+
+MILP_MAX_NNZ = 200_000      # HiGHS proves these in seconds; beyond, the heuristic wins
+
+
+def _proven(table: VisibilityTable, value: float, bound: float) -> bool:
+    """The bound proves ``value`` optimal (integer weights: the bound rounds down to it)."""
+    w = table.weights
+    if np.all(w == np.round(w)):
+        return np.floor(bound + 1e-7) <= value + 0.5
+    return bound <= value * (1 + 1e-12) + 1e-12
+
+
+def plan_from_choice(instance: CoverageInstance, table: VisibilityTable, choice: np.ndarray,
+                     value: float, bound: float | None, optimal: bool,
+                     extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The plan document (design section 4) for one local pose index per camera."""
+    poses = {name: {"pan_deg": float(table.pan_deg[n][choice[n]]),
+                    "tilt_deg": float(table.tilt_deg[n][choice[n]])}
+             for n, name in enumerate(table.names)}
+    init = evaluate(instance, {name: (c.initial_pan_deg, c.initial_tilt_deg)
+                               for name, c in instance.cameras.items()})
+    tw = table.total_weight
+    ub = None
+    if bound is not None:
+        ub = 1.0 if tw <= 0 else min(1.0, max(bound, value) / tw)
+    plan = {
+        "coverage": value / tw if tw > 0 else 0.0,
+        "covered": table.covered_count(choice),
+        "total": table.total_count,
+        "initial_coverage": init["coverage"],
+        "poses": poses,
+        "optimal": bool(optimal),
+        "upper_bound": ub,
+        "min_cameras": table.min_cameras,
+        "covered_weight": value,
+        "total_weight": tw,
+    }
+    if extra:
+        plan.update(extra)
+    return plan
+
+
+def solve(instance: CoverageInstance, time_limit_s: float = 60.0, seed: int = 0,
+          progress: Callable[[int, int], None] | None = None,
+          method: str = "auto") -> dict[str, Any]:
+    """Best pan/tilt per camera within ``time_limit_s`` (wall clock, table included).
+
+    ``method``: "auto", "milp" (exact only) or "heuristic" (search + bound only).
+    The table is always built first; if that alone uses up the time, the plan is the greedy
+    start after one local search, with the (weak but valid) bound of each camera's best pose.
+    """
+    t0 = time.monotonic()
+    deadline = t0 + time_limit_s
+    table = build_table(instance, progress=progress)
+    t_table = time.monotonic() - t0
+    extra: dict[str, Any] = {"seconds_table": round(t_table, 3), "classes": int(table.A.shape[1]),
+                             "nonzeros": int(table.A.nnz)}
+    M = table.min_cameras
+    W = table.weights
+    if table.A.shape[1] == 0:
+        choice = np.zeros(table.n_cameras, dtype=np.int64)
+        return plan_from_choice(instance, table, choice, 0.0, 0.0, True,
+                                {**extra, "method": "trivial"})
+    if method == "milp" or (method == "auto" and table.A.nnz <= MILP_MAX_NNZ):
+        left = max(0.05, deadline - time.monotonic())
+        r = solve_milp(table, left if method == "milp" else 0.6 * left)
+        extra.update(method="milp", milp_status=r.status, seconds_milp=round(r.seconds, 3))
+        if r.choice is not None and (r.optimal or method == "milp"):
+            return plan_from_choice(instance, table, r.choice, r.value, r.bound, r.optimal, extra)
+        milp_choice, milp_bound = r.choice, r.bound
+    else:
+        milp_choice, milp_bound = None, None
+    # Search, bound, search.
+    left = max(0.0, deadline - time.monotonic())
+    choice, value, st = solve_heuristic(table, 0.5 * left, seed=seed, init=milp_choice)
+    bound_trivial, _ = dual_value(table, W / M)
+    bound = bound_trivial if milp_bound is None else min(bound_trivial, milp_bound)
+    left = max(0.0, deadline - time.monotonic())
+    if left > 0 and not _proven(table, value, bound):
+        b, _, bst = lagrangian_bound(table, 0.6 * left, lower=value)
+        bound = min(bound, b)
+        extra["bound_iterations"] = bst["iterations"]
+    left = max(0.0, deadline - time.monotonic())
+    if left > 0.05 and not _proven(table, value, bound):
+        c2, v2, st2 = solve_heuristic(table, left, seed=seed + 1, init=choice, stop_at=bound)
+        if v2 > value:
+            choice, value = c2, v2
+        st["restarts"] += st2["restarts"]
+    extra.update(method="heuristic" if milp_choice is None else "milp+heuristic",
+                 restarts=st["restarts"], seconds=round(time.monotonic() - t0, 3))
+    return plan_from_choice(instance, table, choice, value, bound,
+                            _proven(table, value, bound), extra)

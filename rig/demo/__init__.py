@@ -1,0 +1,1 @@
+"""The embedded simulated rig of ``rig demo`` (``sim-rig.toml``)."""

@@ -1,0 +1,49 @@
+"""Assemble the stages for a rig and run them (``rig run``, ``rig demo``)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+from rig.config import RigConfig
+from rig.pipeline import stage_intrinsics
+from rig.pipeline.runner import Stage, run_stages
+from rig.pipeline.session import Session
+from rig.pipeline.state import StateDir
+
+log = logging.getLogger("rig.pipeline")
+
+__all__ = ["STAGES", "run_rig"]
+
+
+def stages() -> list[Stage]:
+    """The pipeline, in order."""
+    return [
+        Stage("intrinsics", stage_intrinsics.run, inputs=stage_intrinsics.inputs),
+    ]
+
+
+STAGES = [s.name for s in stages()]
+
+
+def run_rig(config: RigConfig, *, resume: bool, state_dir: Path | None = None,
+            options: dict[str, Any] | None = None, only: list[str] | None = None,
+            session: Session | None = None) -> dict[str, Any]:
+    """Run the pipeline on ``config``; returns every stage's result and the seconds taken.
+
+    ``session``: devices already open (the demo keeps them to read the simulator's truth);
+    otherwise they are opened here and closed at the end (torque off on an abort).
+    """
+    t0 = time.monotonic()
+    state = StateDir(state_dir or config.state_dir)
+    todo = [s for s in stages() if only is None or s.name in only]
+    if session is None:
+        with Session(config) as own:
+            return run_rig(config, resume=resume, state_dir=state.root, options=options,
+                           only=only, session=own)
+    opts = {"config": config, "session": session, **(options or {})}
+    results = run_stages(todo, state, opts, resume=resume,
+                         on_stage=lambda n, s: log.info("stage %s: %s", n, s))
+    return {"results": results, "seconds": time.monotonic() - t0, "state_dir": str(state.root)}

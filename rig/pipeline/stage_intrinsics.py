@@ -1,0 +1,137 @@
+"""Stage 1: every camera's intrinsics from the LCD pattern (or a board).
+
+On a simulated rig the pipeline is the person waving the screen: it puts the world's LCD, which
+shows the rig's own pattern, at poses in front of each camera in turn. On a real rig the screen
+shows the pattern (``rig display``) and the person waves it while the live calibration says
+what is still missing; frames are grabbed until it is satisfied.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+from calibrate.intrinsics import LiveCalibration, View, calibrate_views, select_views
+from calibrate.intrinsics_file import Intrinsics, read_intrinsics, write_intrinsics
+from calibrate.pattern import generate_pattern, read_pattern, write_pattern
+from calibrate.targets import PatternTarget, parse_target
+from calibrate.views import detector_for
+from drivers.errors import CalibrationError, UsageError
+from rig.pipeline.runner import Context
+from rig.pipeline.session import Session
+from rig.progress import progress
+
+log = logging.getLogger("rig.pipeline")
+
+VIEWS_SIM = 24          # screen poses shown to each simulated camera
+LIVE_TIMEOUT_S = 300.0  # a real camera: give up after this long without a good calibration
+MAX_VIEWS = 40
+
+
+def inputs(options: dict[str, Any]) -> Any:
+    cfg = options["config"]
+    return {"target": cfg.calibration.intrinsics_target, "scene": cfg.scene,
+            "cameras": {n: [c.url, str(c.intrinsics) if c.intrinsics else None]
+                        for n, c in cfg.cameras.items()},
+            "views": options.get("intrinsics_views", VIEWS_SIM)}
+
+
+def _target(ctx: Context, session: Session):
+    spec = session.config.calibration.intrinsics_target
+    if spec:
+        return parse_target(spec)
+    if not session.simulated:
+        raise UsageError("set [calibration] intrinsics_target (a pattern folder from "
+                         "'rig pattern', chessboard:... or charuco:...)",
+                         where=str(session.config.path))
+    # The simulated LCD: a pattern made for its exact panel, shown 1:1.
+    geo = session.world.screen_geometry() or {}
+    spec_w, spec_h = geo.get("width_px", 1920), geo.get("height_px", 1080)
+    pitch_mm = 1000 * geo.get("pixel_pitch_m", 0.00018)
+    folder = ctx.work / "pattern"
+    write_pattern(folder, generate_pattern(spec_w, spec_h, pitch_mm, seed=7))
+    return PatternTarget(folder / "pattern.json")
+
+
+def _views_sim(session: Session, camera: str, detect, n: int) -> list[View]:
+    world = session.world
+    views = []
+    for k, T in enumerate(world.screen_poses_facing(camera, n, seed=hash(camera) % 1000)):
+        world.set_screen_pose(T)
+        frame = session.cameras[camera].grab()
+        v = detect(frame.image, f"{camera}/{k:03d}")
+        if v is not None:
+            views.append(v)
+    return views
+
+
+def _views_live(session: Session, camera: str, detect) -> list[View]:
+    cam = session.cameras[camera]
+    live = LiveCalibration((cam.width, cam.height))
+    t0, last = time.monotonic(), ""
+    log.info("%s: wave the pattern screen in front of the camera", camera)
+    while time.monotonic() - t0 < LIVE_TIMEOUT_S:
+        frame = cam.grab()
+        v = detect(frame.image, f"{camera}/{frame.index:06d}")
+        if v is None:
+            continue
+        st = live.add(v)
+        if st.message != last:
+            log.info("%s: %d views, coverage %.0f%%: %s", camera, st.views,
+                     100 * st.coverage, st.message)
+            last = st.message
+        if st.done:
+            return live.views
+    raise CalibrationError(f"no good calibration within {LIVE_TIMEOUT_S:.0f} s ({last})",
+                           where=camera)
+
+
+def run(ctx: Context) -> dict[str, Any]:
+    session: Session = ctx.options["session"]
+    out: dict[str, Any] = {"cameras": {}}
+    todo = []
+    for name, cc in session.config.cameras.items():
+        if cc.intrinsics is not None:
+            intr = read_intrinsics(cc.intrinsics)
+            shutil.copyfile(cc.intrinsics, ctx.work / f"{name}.json")
+            out["cameras"][name] = {"source": str(cc.intrinsics), "rms_px": intr.extra.get(
+                "rms_px")}
+        else:
+            todo.append(name)
+    if not todo:
+        return out
+    target = _target(ctx, session)
+    if isinstance(target, PatternTarget) and session.simulated:
+        pat = read_pattern(target.path)
+        session.world.set_screen_image(pat.image, pat.pixel_pitch_m)
+    detect = detector_for(target)
+    for name in progress(todo, "intrinsics", total=len(todo)):
+        cam = session.cameras[name]
+        size = (cam.width, cam.height)
+        if session.simulated:
+            views = _views_sim(session, name, detect, ctx.options.get("intrinsics_views",
+                                                                      VIEWS_SIM))
+        else:
+            views = _views_live(session, name, detect)
+        if len(views) > MAX_VIEWS:
+            views = [views[i] for i in select_views(views, size, MAX_VIEWS)]
+        res = calibrate_views(views, size)
+        intr = Intrinsics(name, size, res.K, res.dist, {
+            "rms_px": res.rms_px, "views_used": res.views_used, "std": res.std,
+            "target": getattr(target, "spec", str(target))})
+        write_intrinsics(ctx.work / f"{name}.json", intr)
+        out["cameras"][name] = {"rms_px": res.rms_px, "views_used": res.views_used,
+                                "views_seen": len(views), "k3": res.k3}
+        log.info("%s: rms %.3f px from %d views", name, res.rms_px, res.views_used)
+    if session.simulated:
+        session.world.hide_screen()
+    return out
+
+
+def load(state_folder: Path) -> dict[str, Intrinsics]:
+    """The intrinsics the stage wrote, by camera."""
+    return {p.stem: read_intrinsics(p) for p in sorted(state_folder.glob("*.json"))
+            if p.name != "result.json"}

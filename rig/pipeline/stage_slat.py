@@ -1,0 +1,148 @@
+"""Stage 3: SLAT, the cameras' (x, y, yaw) from a marker carried through the room.
+
+The marker is detected in every camera at every time step; the detections become a SLAT
+scenario (design section 4) with each camera's calibrated intrinsics and its measured height and
+tilt (``position_m``, ``tilt_deg`` in the config); the Boyen-Koller filter (or the one the config
+names) poses every camera that saw the marker. The result is in the paper's gauge; when the
+extrinsics stage posed two or more of these cameras, a rigid 2-D fit on them carries the SLAT
+poses into the room frame, so cameras without shared views get room poses too.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibrate.extrinsics_file import CameraPose, read_extrinsics
+from drivers.errors import CalibrationError, ConfigError
+from drivers.files import write_json
+from rig.pipeline import stage_intrinsics
+from rig.pipeline.runner import Context
+from rig.pipeline.session import Session
+from rig.progress import progress
+from track.gauge import align_rigid
+from track.marker import MarkerSpec, detect_marker
+from track.scenario import Scenario, ScenarioCamera, write_result, write_scenario
+from track.slat import solve
+
+log = logging.getLogger("rig.pipeline")
+
+# Columns (0,-1,0), (0,0,-1), (1,0,0): design section 3's SLAT R0.
+_R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def inputs(options: dict[str, Any]) -> Any:
+    cfg = options["config"]
+    return {"tracking": cfg.tracking, "scene": cfg.scene,
+            "cameras": {n: [c.url, c.position_m, c.tilt_deg] for n, c in cfg.cameras.items()}}
+
+
+def _observe(session: Session) -> tuple[list[int], list[int], list[np.ndarray], list[str]]:
+    """(t, camera index, uv) of every detection, time step by time step."""
+    tr = session.config.tracking
+    spec = MarkerSpec.parse(tr.marker)
+    names = list(session.cameras)
+    ts, cs, uvs = [], [], []
+    t0 = session.world.time_s if session.simulated else None
+    for k in progress(range(tr.steps), "tracking the marker", total=tr.steps):
+        if session.simulated:
+            session.world.set_time(t0 + k * tr.step_s)
+        else:
+            time.sleep(max(0.0, tr.step_s))
+        for i, name in enumerate(names):
+            uv = detect_marker(session.cameras[name].grab().image, spec)
+            if uv is not None:
+                ts.append(k)
+                cs.append(i)
+                uvs.append(uv)
+    return ts, cs, uvs, names
+
+
+def _scenario(session: Session, intr: dict, ts, cs, uvs, names) -> Scenario:
+    tr = session.config.tracking
+    cams = {}
+    for name in names:
+        cc = session.config.cameras[name]
+        if cc.position_m is None or cc.tilt_deg is None:
+            raise ConfigError("SLAT needs each camera's measured position_m (its height) and "
+                              "tilt_deg", file=str(session.config.path),
+                              field=f"cameras.{name}")
+        i = intr[name]
+        cams[name] = ScenarioCamera(i.K, i.dist, i.image_size, float(cc.position_m[2]),
+                                    float(np.radians(cc.tilt_deg)))
+    return Scenario(tr.marker_height_m, tr.pixel_noise_std, tr.velocity_noise_std, cams,
+                    np.asarray(ts, np.int64), np.asarray(cs, np.int64),
+                    np.asarray(uvs, float).reshape(-1, 2))
+
+
+def slat_pose(x: float, y: float, yaw: float, height: float, tilt_rad: float) -> CameraPose:
+    """The world-to-camera pose of a SLAT camera (design section 3)."""
+    cz, sz, ct, st = np.cos(yaw), np.sin(yaw), np.cos(tilt_rad), np.sin(tilt_rad)
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    Ry = np.array([[ct, 0, st], [0, 1, 0], [-st, 0, ct]])
+    R_world_cam = Rz @ Ry @ _R0
+    c = np.array([x, y, height])
+    return CameraPose(R_world_cam.T, -R_world_cam.T @ c)
+
+
+def to_room(poses: dict[str, Any], room_centres: dict[str, np.ndarray]
+            ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The rigid 2-D map (R, t, yaw offset) from the SLAT gauge to the room, fitted on the
+    cameras posed in both; None with fewer than two such cameras."""
+    common = [n for n in poses if n in room_centres]
+    if len(common) < 2:
+        return None
+    est = np.array([poses[n]["xy"] for n in common])
+    ref = np.array([room_centres[n][:2] for n in common])
+    R, t = align_rigid(est, ref)
+    return R, t, float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def run(ctx: Context) -> dict[str, Any]:
+    session: Session = ctx.options["session"]
+    tr = session.config.tracking
+    intr = stage_intrinsics.load(ctx.state.folder("intrinsics"))
+    ts, cs, uvs, names = _observe(session)
+    if not ts:
+        raise CalibrationError("no camera saw the marker (check [tracking] marker colour)")
+    sc = _scenario(session, intr, ts, cs, uvs, names)
+    write_scenario(ctx.work / "scenario", sc)
+    res = solve(sc, tr.method, clique_size=tr.clique_size)
+    write_result(ctx.work / "poses.json", res.pose_json(), res.trajectory, gauge=res.gauge,
+                 method=res.method)
+    poses = {n: {"xy": m[:2].tolist(), "yaw": float(m[2]), "cov": np.asarray(P).tolist()}
+             for n, (m, P) in res.poses.items()}
+    out: dict[str, Any] = {"method": res.method, "gauge": res.gauge,
+                           "detections": len(ts), "steps": tr.steps, "cameras": poses}
+    ext_path = ctx.state.folder("extrinsics") / "extrinsics.json"
+    if ext_path.exists():
+        ext = read_extrinsics(ext_path)
+        fit = to_room(poses, {n: p.centre_world for n, p in ext.cameras.items()})
+        if fit is not None:
+            R, t, dyaw = fit
+            room = {}
+            for n, p in poses.items():
+                xy = R @ np.asarray(p["xy"]) + t
+                cc = session.config.cameras[n]
+                pose = slat_pose(xy[0], xy[1], p["yaw"] + dyaw, float(cc.position_m[2]),
+                                 float(np.radians(cc.tilt_deg)))
+                room[n] = {"R": pose.R_cam_world, "t": pose.t_cam_world, "xy": xy,
+                           "yaw": p["yaw"] + dyaw}
+            write_json(ctx.work / "room_poses.json", room)
+            out["room_frame"] = True
+    return out
+
+
+def load_room_poses(folder: Path) -> dict[str, CameraPose]:
+    """The SLAT cameras' room poses (empty when SLAT could not be tied to the room)."""
+    from drivers.files import read_json
+
+    p = folder / "room_poses.json"
+    if not p.exists():
+        return {}
+    return {n: CameraPose(np.asarray(v["R"]), np.asarray(v["t"]))
+            for n, v in read_json(p).items()}

@@ -1,0 +1,318 @@
+"""One camera node of the distributed BK filter (paper §7).
+
+A node holds copies of one or more cliques of the external junction tree (at least one with its
+own pose). Each time step runs ``epochs`` epochs of message passing and then ends:
+
+* **start of step** (epoch 0): prediction and roll-up of every local clique marginal (eq. 13),
+  locally; then the evidence of this camera's observations is computed once, from the node's
+  prior marginal over ``M`` and its pose (the linearisation point).
+* **each epoch**: over every edge of the network junction tree the node sends the evidence of
+  its side of the tree, in the form
+
+      delta[i->j] = marg_S(A_i + L_i + sum_{k != j} delta[k->i]) - marg_S(A_i)
+
+  (information form; ``A_i`` the aligned prior of clique i, ``L_i`` its local evidence, ``S`` the
+  separator). Since the prior is a calibrated BK belief, the belief ``A_i + L_i + sum delta`` is
+  at every moment the exact BK posterior given the observations whose messages have arrived:
+  a principled approximation even while messages are lost or nodes are dead, and the exact
+  centralised BK update once every message got through (robust message passing, [11]).
+* **alignment**: lost messages can leave neighbours with different priors over their separator.
+  A parent also sends its aligned separator prior ``pi = marg_S(A_parent)``; the child replaces
+  its own separator marginal by it, ``A_child = prior_child - marg_S(prior_child) + pi``. After
+  one step in which the messages get through, every edge agrees and the network again represents
+  one joint distribution (§7, "Aligning inconsistent beliefs").
+* **delivery**: each edge's content has a version and each message acknowledges the last version
+  received the other way, so a node resends until acknowledged and then goes quiet: lost
+  messages are repaired, unchanged ones cost only a small acknowledgement once.
+
+A node that restarts after a crash starts from the prior, contributes no evidence in its first
+step, and ranks after the surviving copies of its cliques, so that it is aligned to them instead
+of overriding them.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from drivers.errors import FormatError
+from track.distributed import protocol
+from track.distributed.gaussian import Canonical
+from track.distributed.model import FilterModel
+from track.distributed.spanning_tree import OBJECT, Layout, NetworkTree, build_tree
+from track.distributed.transport import Transport
+
+__all__ = ["Node"]
+
+log = logging.getLogger(__name__)
+Inst = tuple[int, str]
+
+
+@dataclass
+class _Edge:
+    version: int = 0                 # of what this node sends on the edge
+    content: tuple[Canonical | None, Canonical | None] | None = None
+    acked: int = 0                   # highest version of ours the other side confirmed
+    their_version: int = 0           # highest version of theirs we received
+    acked_sent: int = 0              # highest of theirs we confirmed
+    delta_in: Canonical | None = None
+    prior_in: Canonical | None = None
+
+
+@dataclass
+class _Clique:
+    k: int
+    variables: tuple[str, ...]
+    prior: Canonical
+    evidence: Canonical = field(default_factory=Canonical.empty)
+    belief: Canonical | None = None
+    edges: dict[Inst, _Edge] = field(default_factory=dict)
+
+
+class Node:
+    """The filter state and message logic of one camera; transport-agnostic.
+
+    Parameters
+    ----------
+    name : this camera.
+    layout : the global model (cliques, edges, holders).
+    model : block sizes, evidence, roll-up, readout.
+    transport : where messages go; ``members()`` is the membership view.
+    observations : step -> (n, 2) pixels this camera saw.
+    incarnation : the step at which this copy of the node started (0, or the restart step).
+    """
+
+    def __init__(self, name: str, layout: Layout, model: FilterModel, transport: Transport,
+                 observations: dict[int, np.ndarray], *, incarnation: int = 0) -> None:
+        self.name, self.layout, self.model, self.transport = name, layout, model, transport
+        self.observations = observations
+        self.incarnation = int(incarnation)
+        self.step, self.epoch = -1, 0
+        self.tree: NetworkTree | None = None
+        self.cliques: dict[int, _Clique] = {
+            k: _Clique(k, layout.clique_vars(k), model.initial(layout.clique_vars(k)))
+            for k in layout.held_by(name)}
+        if not self.cliques:
+            raise ValueError(f"node {name} holds no clique")
+        self.own = next((k for k in self.cliques if name in layout.cliques[k]),
+                        min(self.cliques))
+        self.dropped_bad = 0
+        self._future: list[dict[str, Any]] = []
+        self._dirty = True
+        self._tree_key: tuple | None = None
+        self.counters = {"sent": 0, "sent_bytes": 0}
+
+    # ---- messages in ------------------------------------------------------------------------
+    def receive(self, payload: bytes) -> None:
+        try:
+            msg = protocol.decode(payload)
+        except FormatError as exc:
+            self.dropped_bad += 1
+            log.debug("%s: dropped a malformed message: %s", self.name, exc)
+            return
+        if msg["type"] == "bp":
+            self._on_bp(msg)
+
+    def _on_bp(self, msg: dict[str, Any]) -> None:
+        if msg["dst"] != self.name or msg["dst_inst"] not in self.cliques:
+            return
+        if msg["step"] > self.step:
+            self._future.append(msg)
+            return
+        if msg["step"] < self.step:
+            return          # evidence of a finished step: its information is already rolled up
+        c = self.cliques[msg["dst_inst"]]
+        e = c.edges.setdefault((msg["src_inst"], msg["src"]), _Edge())
+        e.acked = max(e.acked, msg["ack"])
+        if msg["delta"] is not None:
+            if msg["version"] > e.their_version:
+                e.their_version = msg["version"]
+                e.delta_in, e.prior_in = msg["delta"], msg["prior"]
+                self._dirty = True
+            # A repeat means our acknowledgement was lost: send it again.
+            e.acked_sent = min(e.acked_sent, msg["version"] - 1)
+
+    # ---- the step ---------------------------------------------------------------------------
+    def tick(self, step: int, epoch: int, epochs: int) -> dict[str, Any] | None:
+        """Do epoch ``epoch`` of ``step`` (``epoch == epochs`` ends it and returns a report)."""
+        if step != self.step:
+            self._start_step(step)
+        self.epoch = epoch
+        self._update_tree()
+        if epoch < epochs:
+            self._exchange()
+            return None
+        for c in self.cliques.values():
+            c.belief = self._belief(c)
+        return self.report()
+
+    def _start_step(self, step: int) -> None:
+        for c in self.cliques.values():
+            if 0 <= self.step < step:
+                # A node that missed the end of a step (or whole steps) rolls up what it has.
+                b = c.belief if c.belief is not None else self._belief(c)
+                for _ in range(step - self.step):
+                    b = self.model.rollup(b)
+                c.prior = b
+            c.edges.clear()
+            c.evidence = Canonical.empty()
+            c.belief = None
+        self.step = step
+        self._dirty = True
+        self._update_tree()
+        uv = self.observations.get(step)
+        fresh = self.incarnation > 0 and step == self.incarnation
+        if uv is not None and len(uv) and not fresh:
+            c = self.cliques[self.own]
+            # a camera without state (the gauge) conditions the object only
+            stateless = not getattr(self.model, "has_state", lambda n: True)(self.name)
+            if self.name in c.variables or stateless:
+                prior = c.prior.marginal((OBJECT, self.name))
+                c.evidence = self.model.evidence(prior, self.name, np.asarray(uv, float), step)
+        future, self._future = self._future, []
+        for msg in future:
+            self._on_bp(msg)
+
+    def _update_tree(self) -> None:
+        members = dict(self.transport.members())
+        members[self.name] = self.incarnation
+        fresh = tuple(sorted(n for n, inc in members.items() if inc > 0 and self.step - inc < 2))
+        key = (tuple(sorted(members.items())), fresh)
+        if key == self._tree_key:
+            return
+        self._tree_key = key
+        tree = build_tree(self.layout, members, self.step)
+        mine = [(k, self.name) for k in self.cliques]
+        shape = [(tree.neighbours.get(i), tree.parent.get(i)) for i in mine]
+        old = ([(self.tree.neighbours.get(i), self.tree.parent.get(i)) for i in mine]
+               if self.tree else None)
+        self.tree = tree
+        if shape != old:
+            self._dirty = True
+
+    def neighbours(self, k: int) -> list[Inst]:
+        return list(self.tree.neighbours.get((k, self.name), ())) if self.tree else []
+
+    def _aligned_prior(self, c: _Clique) -> Canonical:
+        parent = self.tree.parent.get((c.k, self.name)) if self.tree else None
+        if parent is None:
+            return c.prior
+        e = c.edges.get(parent)
+        if e is None or e.prior_in is None:
+            return c.prior
+        sep = self.tree.separator(self.layout, (c.k, self.name), parent)
+        return c.prior - c.prior.marginal(sep) + e.prior_in
+
+    def _belief(self, c: _Clique, exclude: Inst | None = None) -> Canonical:
+        b = self._aligned_prior(c) + c.evidence
+        for j in self.neighbours(c.k):
+            e = c.edges.get(j)
+            if j != exclude and e is not None and e.delta_in is not None:
+                b = b + e.delta_in
+        return b
+
+    def _content(self, c: _Clique, j: Inst, aligned: Canonical | None = None,
+                 belief: Canonical | None = None) -> tuple[Canonical, Canonical | None]:
+        """(evidence message to j, aligned separator prior if we are j's parent)."""
+        me = (c.k, self.name)
+        sep = self.tree.separator(self.layout, me, j)
+        a_sep = (aligned or self._aligned_prior(c)).marginal(sep)
+        if belief is None:
+            rest = self._belief(c, exclude=j)
+        else:
+            # the full belief minus what j sent: the same sum, one subtraction instead of many
+            e = c.edges.get(j)
+            rest = belief - e.delta_in if e is not None and e.delta_in is not None else belief
+        delta = rest.marginal(sep) - a_sep
+        is_parent = self.tree.parent.get(j) == me
+        return delta, (a_sep if is_parent else None)
+
+    def _exchange(self) -> None:
+        remote = [(c, j) for c in self.cliques.values() for j in self.neighbours(c.k)
+                  if j[1] != self.name]
+        if self._dirty:
+            self._settle_local()
+            cache = {}
+            for c in self.cliques.values():
+                a = self._aligned_prior(c)
+                cache[c.k] = (a, self._belief(c))
+            for c, j in remote:
+                e = c.edges.setdefault(j, _Edge())
+                content = self._content(c, j, *cache[c.k])
+                if e.content is None or not (_same(e.content[0], content[0])
+                                             and _same(e.content[1], content[1])):
+                    e.version += 1
+                    e.content = content
+            self._dirty = False
+        for c, j in remote:
+            self._send_edge(c, j)
+
+    def _settle_local(self) -> None:
+        # Edges between two cliques of this node are local calls: settle them first.
+        for _ in range(len(self.cliques)):
+            changed = False
+            for c in self.cliques.values():
+                for j in self.neighbours(c.k):
+                    if j[1] == self.name and j[0] in self.cliques:
+                        delta, pi = self._content(c, j)
+                        e = self.cliques[j[0]].edges.setdefault((c.k, self.name), _Edge())
+                        if e.delta_in is None or not (_same(e.delta_in, delta) and
+                                                      _same(e.prior_in, pi)):
+                            e.delta_in, e.prior_in, changed = delta, pi, True
+            if not changed:
+                break
+
+    def _send_edge(self, c: _Clique, j: Inst) -> None:
+        e = c.edges[j]
+        need_data = e.version > e.acked
+        need_ack = e.their_version > e.acked_sent
+        if not (need_data or need_ack):
+            return
+        payload = protocol.encode({
+            "type": "bp", "src": self.name, "dst": j[1], "src_inst": c.k, "dst_inst": j[0],
+            "step": self.step, "epoch": self.epoch, "version": e.version, "ack": e.their_version,
+            "delta": e.content[0] if need_data else None,
+            "prior": e.content[1] if need_data else None})
+        e.acked_sent = e.their_version
+        self.counters["sent"] += 1
+        self.counters["sent_bytes"] += len(payload)
+        self.transport.send(j[1], payload)
+
+    # ---- read-out ---------------------------------------------------------------------------
+    def current_belief(self, k: int | None = None) -> Canonical:
+        """The node's approximation right now (valid at any moment of a step)."""
+        c = self.cliques[self.own if k is None else k]
+        return c.belief if c.belief is not None else self._belief(c)
+
+    def report(self, *, all_cameras: bool = False) -> dict[str, Any]:
+        b = self.current_belief()
+        xy = self.model.object_xy(b)
+        cams = {}
+        names = ([n for c in self.cliques.values() for n in c.variables if n != OBJECT]
+                 if all_cameras else [self.name])
+        for n in dict.fromkeys(names):
+            holders = [c.k for c in self.cliques.values() if n in c.variables] or [self.own]
+            for k in holders:
+                pose = self.model.camera_pose(self.current_belief(k), n)
+                if pose is not None:
+                    cams[n] = pose
+                    break
+        return {"node": self.name, "step": self.step,
+                "object_xy": None if xy is None else [float(v) for v in xy],
+                "cameras": cams, "sent": self.counters["sent"],
+                "sent_bytes": self.counters["sent_bytes"], "dropped_bad": self.dropped_bad}
+
+
+def _same(a: Canonical | None, b: Canonical | None) -> bool:
+    """Equal up to rounding: a recomputation from the same inputs is not news."""
+    if a is None or b is None:
+        return a is None and b is None
+    if a.names != b.names or a.dims != b.dims:
+        return False
+    scale = max(float(np.abs(a.lam).max(initial=0.0)), 1e-300)
+    return (np.allclose(a.lam, b.lam, rtol=1e-10, atol=1e-12 * scale)
+            and np.allclose(a.eta, b.eta, rtol=1e-10,
+                            atol=1e-12 * max(float(np.abs(a.eta).max(initial=0.0)), 1e-300)))

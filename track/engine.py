@@ -1,0 +1,155 @@
+"""The online SLAT loop shared by the joint KF and the BK filter.
+
+For each time step: predict + roll up (eqs. 6-7), then condition on that step's observations
+(eq. 5), one at a time. The camera of the first usable observation becomes the gauge (paper
+section 3: at the origin with yaw 0, a point mass), so it carries no state: its observations
+condition the object only. A camera's first observation sets its ROP prior (eq. 10); later ones
+go through hybrid conditional linearisation and the chi-square gate.
+
+False first detections cannot be gated (nothing predicts them), so a camera whose first two
+observations after its initialisation are both rejected is re-initialised from the newest one:
+a genuine track agrees with itself, a false start does not. Likewise a camera whose last
+``reset_after`` observations were all rejected has locked onto a wrong mode (a single Gaussian
+cannot hold the two-fold ambiguity of a camera that sees the object far away, end-on) and is
+re-initialised from the newest observation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from drivers.errors import SolverError
+from track.hybrid import inverse_projection_uv
+from track.observation import CameraModel
+from track.rop import uniform_phi_var
+
+__all__ = ["Backend", "FilterRun", "run_filter"]
+
+# phi after a first observation: the moment of a uniform mixture over this many phi_j (eq. 10)
+N_PHI_INIT = 360
+
+
+class Backend(Protocol):
+    def set_object(self, pos_mean: np.ndarray, pos_cov: np.ndarray) -> None: ...
+    def predict(self) -> None: ...
+    def update_known(self, model: CameraModel, obs: np.ndarray, gate_d2: float) -> bool: ...
+    def update(self, cam: int, obs: np.ndarray, gate_d2: float) -> bool: ...
+    def init_camera(self, cam: int, uv_mean: np.ndarray, uv_cov: np.ndarray,
+                    phi_var: float) -> None: ...
+    def reset_camera(self, cam: int) -> None: ...
+    def object_mean(self) -> np.ndarray: ...
+    def camera_absolute(self, cam: int) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass
+class FilterRun:
+    """What a filter run leaves behind (gauge frame)."""
+
+    gauge: int                         # camera index fixed at the origin, yaw 0
+    first_step: int
+    trajectory: np.ndarray             # (T, 4) filtered object state per step
+    accepted: np.ndarray               # (N,) bool per observation row: used by the filter
+    initialised: np.ndarray            # (C,) bool: camera has a pose estimate
+    step_time_s: np.ndarray            # (T,) wall time of each step's predict + updates
+    backend: object = None
+    reinitialised: list[int] = field(default_factory=list)
+
+    def poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Camera index -> ((x, y, yaw), cov (3, 3)) for every posed camera."""
+        out = {}
+        for c in np.flatnonzero(self.initialised):
+            if c == self.gauge:
+                out[int(c)] = (np.zeros(3), np.zeros((3, 3)))
+            else:
+                out[int(c)] = self.backend.camera_absolute(int(c))
+        return out
+
+
+def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[CameraModel],
+               backend: Backend, pixel_std: float, steps: int | None = None,
+               gate_prob: float = 0.999, reset_after: int = 4,
+               progress: Callable[[int, int], None] | None = None) -> FilterRun:
+    """Run the online filter over observation rows (t (N,), cam (N,), uv (N, 2)), sorted by t."""
+    N = t.size
+    T = int(steps if steps is not None else (t.max() + 1 if N else 0))
+    gate_d2 = float(-2.0 * np.log1p(-gate_prob))   # chi-square, 2 dof, quantile gate_prob
+    phi_var = uniform_phi_var(N_PHI_INIT)
+    C = len(models)
+    accepted = np.zeros(N, bool)
+    initialised = np.zeros(C, bool)
+    good_since_init = np.zeros(C, int)
+    bad_since_init = np.zeros(C, int)
+    bad_run = np.zeros(C, int)
+    traj = np.full((T, 4), np.nan)
+    times = np.zeros(T)
+    reinit: list[int] = []
+    # the gauge: the first row whose ray meets the object plane
+    gauge, start = -1, N
+    for r in range(N):
+        ab, ok = models[cam[r]].ground_offset(uv[r][None])
+        if ok[0]:
+            gauge, start = int(cam[r]), r
+            break
+    if gauge < 0:
+        raise SolverError("no observation meets the object's plane: nothing to localise")
+    t0 = int(t[start])
+    bounds = np.searchsorted(t, np.arange(T + 1))
+    for step in range(t0, T):
+        tic = time.perf_counter()
+        if step > t0:
+            backend.predict()
+        rows = range(max(bounds[step], start), bounds[step + 1])
+        firsts = []
+        for r in rows:
+            c, o = int(cam[r]), uv[r]
+            if c == gauge:
+                if not initialised[c]:
+                    uvm = inverse_projection_uv(models[c], o, pixel_std)
+                    # gauge frame: forward u is +x, rightward v is -y
+                    backend.set_object(np.array([uvm[0][0], -uvm[0][1]]),
+                                       np.diag([1, -1]) @ uvm[1] @ np.diag([1, -1]))
+                    initialised[c] = accepted[r] = True
+                else:
+                    accepted[r] = backend.update_known(models[c], o, gate_d2)
+            elif not initialised[c]:
+                firsts.append(r)
+            else:
+                ok = backend.update(c, o, gate_d2)
+                accepted[r] = ok
+                if ok:
+                    good_since_init[c] += 1
+                    bad_run[c] = 0
+                else:
+                    bad_since_init[c] += 1
+                    bad_run[c] += 1
+                    if ((good_since_init[c] == 0 and bad_since_init[c] >= 2)
+                            or bad_run[c] >= reset_after):
+                        backend.reset_camera(c)
+                        initialised[c] = False
+                        reinit.append(c)
+                        firsts.append(r)
+        # first observations last: they copy the object's (already conditioned) position
+        for r in firsts:
+            c = int(cam[r])
+            if initialised[c]:
+                accepted[r] = backend.update(c, uv[r], gate_d2)
+                continue
+            uvm = inverse_projection_uv(models[c], uv[r], pixel_std)
+            if uvm is None:
+                continue
+            backend.init_camera(c, uvm[0], uvm[1], phi_var)
+            initialised[c] = accepted[r] = True
+            good_since_init[c] = bad_since_init[c] = bad_run[c] = 0
+        traj[step] = backend.object_mean()
+        times[step] = time.perf_counter() - tic
+        if progress is not None:
+            progress(step - t0 + 1, T - t0)
+    traj[:t0] = traj[t0]
+    if not np.all(np.isfinite(traj)):
+        raise SolverError("the filter diverged (non-finite object estimate)")
+    return FilterRun(gauge, t0, traj, accepted, initialised, times, backend, reinit)

@@ -1,0 +1,209 @@
+"""Linearising the observation: unscented, hybrid conditional (paper section 4.2), EKF.
+
+Each function conditions a *local* Gaussian (the object position and the observing camera's
+pose, ``mean (n,)``, ``cov (n, n)``) on one pixel observation ``obs (2,)`` with pixel noise
+covariance ``R (2, 2)``; ``h(points (..., n)) -> (pixels (..., 2), valid (...,))`` is the
+observation function on local points. The filters then carry the local posterior to the rest of
+the state exactly (kf.conditional_update). Every function returns a :class:`LocalUpdate`.
+
+Hybrid conditional linearisation (eqs. 8-10): pick integration points phi_j for the camera
+angle evenly spaced on [phi_mean - a, phi_mean + a], a = min(3 sigma_phi, pi); for each, condition
+the prior on phi = phi_j, run an unscented transform over the remaining variables and
+instantiate the observation in that component (exact Gaussian conditioning); weight component j
+by p(phi_j) N(o; y_j, S_j) and moment-match the mixture. When the posterior over phi is much
+narrower than the grid spacing (ESS below ``refine_ess``) a second, finer grid is laid over the
+posterior's +-4 sigma and the same weights (prior density times evidence) are recomputed; this
+removes the quantisation of phi without changing the estimator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from track.observation import CameraModel
+
+__all__ = [
+    "LocalUpdate", "ekf_update", "hybrid_update", "inverse_projection_uv", "phi_grid",
+    "sigma_points", "unscented_update",
+]
+
+Obs = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class LocalUpdate:
+    ok: bool                 # False: the observation is impossible under the prior (rejected)
+    mean: np.ndarray | None  # (n,) posterior
+    cov: np.ndarray | None   # (n, n)
+    d2: float                # squared Mahalanobis distance of the innovation (min over phi_j)
+
+
+def _sqrt_psd(cov: np.ndarray) -> np.ndarray:
+    """A square root L with L L' = cov, tolerant of semi-definite covariances (exact copies)."""
+    lam, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    return V * np.sqrt(np.clip(lam, 0.0, None))
+
+
+def sigma_points(mean: np.ndarray, cov: np.ndarray, kappa: float = 1.0
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Symmetric unscented points (2n+1, n) and weights (2n+1,) (Julier; kappa >= 0 keeps
+    every weight positive so the covariances stay PSD)."""
+    n = mean.size
+    L = _sqrt_psd(cov) * np.sqrt(n + kappa)
+    pts = np.concatenate([mean[None], mean + L.T, mean - L.T])
+    w = np.full(2 * n + 1, 0.5 / (n + kappa))
+    w[0] = kappa / (n + kappa)
+    return pts, w
+
+
+def unscented_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndarray,
+                     h: Obs, kappa: float = 1.0) -> LocalUpdate:
+    """Plain UKF conditioning: approximate p(x, O) by quadrature, then instantiate O = obs."""
+    pts, w = sigma_points(mean, cov, kappa)
+    Y, valid = h(pts)
+    if not np.all(valid):
+        return LocalUpdate(False, None, None, np.inf)
+    y = w @ Y
+    dY = Y - y
+    S = (w[:, None] * dY).T @ dY + R               # innovation covariance
+    P = (w[:, None] * (pts - mean)).T @ dY         # cross covariance (n, 2)
+    return _gaussian_condition(mean, cov, obs, y, S, P)
+
+
+def ekf_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndarray, h: Obs,
+               jac: Callable[[np.ndarray], np.ndarray]) -> LocalUpdate:
+    """First-order (EKF) conditioning: H = dh/dx at the mean."""
+    y, valid = h(mean[None])
+    if not valid[0]:
+        return LocalUpdate(False, None, None, np.inf)
+    H = jac(mean)                                  # (2, n)
+    S = H @ cov @ H.T + R
+    return _gaussian_condition(mean, cov, obs, y[0], S, cov @ H.T)
+
+
+def _gaussian_condition(mean, cov, obs, y, S, P) -> LocalUpdate:
+    Si = np.linalg.inv(S)
+    r = obs - y
+    K = P @ Si                                     # gain
+    new_mean = mean + K @ r                        # mu' = mu + K (o - y)
+    new_cov = cov - K @ S @ K.T                    # Sigma' = Sigma - K S K'
+    return LocalUpdate(True, new_mean, 0.5 * (new_cov + new_cov.T), float(r @ Si @ r))
+
+
+def phi_grid(phi_mean: float, phi_std: float, step_rad: float, lo: int = 9, hi: int = 361
+             ) -> tuple[np.ndarray, float]:
+    """Integration points for the angle (footnote 4) and their spacing.
+
+    Evenly spaced bin centres on [mean - a, mean + a], a = min(3 sigma, pi); centres rather
+    than end points so that the full turn (a = pi) does not count -pi and pi twice.
+    """
+    a = min(3.0 * phi_std, np.pi)
+    n = int(np.clip(np.ceil(2 * a / step_rad), lo, hi))
+    d = 2 * a / n
+    return phi_mean - a + (np.arange(n) + 0.5) * d, d
+
+
+def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndarray, h: Obs,
+                  phi_index: int, step_rad: float = 0.02, refine_ess: float = 6.0,
+                  kappa: float = 1.0) -> LocalUpdate:
+    """Hybrid conditional linearisation (eq. 9) of the observation; angle at ``phi_index``."""
+    var_phi = float(cov[phi_index, phi_index])
+    sd = np.sqrt(max(var_phi, 1e-18))
+    phis, d = phi_grid(mean[phi_index], sd, step_rad)
+    res = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, d, kappa)
+    if res is None:
+        return LocalUpdate(False, None, None, np.inf)
+    out, ess, d2 = res
+    if ess < refine_ess:
+        # The evidence picked out a few grid points: integrate again on a grid laid over the
+        # posterior (same integrand: prior density of phi_j times component evidence).
+        post_sd = np.sqrt(max(out.cov[phi_index, phi_index], (d / 4) ** 2))
+        a = min(4 * post_sd, np.pi)
+        n = 41
+        phis = out.mean[phi_index] - a + (np.arange(n) + 0.5) * (2 * a / n)
+        res2 = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, 2 * a / n, kappa)
+        if res2 is not None:
+            out = res2[0]
+    out.d2 = d2
+    return out
+
+
+def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa):
+    n = mean.size
+    r_idx = np.array([i for i in range(n) if i != p])
+    var_phi = max(float(cov[p, p]), 1e-18)
+    g = cov[r_idx, p] / var_phi                                  # regression on phi
+    mu_r = mean[r_idx][None] + np.outer(phis - mean[p], g)       # (J, n-1) = E[r | phi_j]
+    S_c = cov[np.ix_(r_idx, r_idx)] - np.outer(g, cov[p, r_idx])  # Var[r | phi], all j
+    Z, w = sigma_points(np.zeros(n - 1), S_c, kappa)             # offsets (m, n-1)
+    J, m = phis.size, Z.shape[0]
+    pts = np.empty((J, m, n))
+    pts[:, :, r_idx] = mu_r[:, None, :] + Z[None]
+    pts[:, :, p] = phis[:, None]
+    Y, valid = h(pts)                                            # (J, m, 2), (J, m)
+    comp_ok = valid.all(axis=1)
+    if not comp_ok.any():
+        return None
+    y = np.einsum("m,jmk->jk", w, Y)
+    dY = Y - y[:, None, :]
+    S = np.einsum("m,jmk,jml->jkl", w, dY, dY) + R               # (J, 2, 2)
+    P = np.einsum("m,mi,jmk->jik", w, Z, dY)                     # (J, n-1, 2)
+    Si = np.linalg.inv(S)
+    r = obs - y                                                  # (J, 2)
+    K = P @ Si                                                   # (J, n-1, 2)
+    mu_post = mu_r + np.einsum("jik,jk->ji", K, r)               # mu_j + K_j (o - y_j)
+    cov_post = S_c[None] - K @ S @ np.swapaxes(K, 1, 2)          # S_c - K_j S_j K_j'
+    d2 = np.einsum("jk,jkl,jl->j", r, Si, r)
+    _, logdet = np.linalg.slogdet(S)
+    full_turn = spacing * J >= 2 * np.pi - 1e-9
+    # eq. (9): component weight = p(phi_j) p(o | phi_j); over a full turn p is the wrapped
+    # Gaussian of footnote 1
+    dphi = phis - mean[p]
+    if full_turn:
+        logp = np.logaddexp.reduce([-0.5 * (dphi + k * 2 * np.pi) ** 2 / var_phi
+                                    for k in (-1, 0, 1)], axis=0)
+    else:
+        logp = -0.5 * dphi ** 2 / var_phi
+    logw = np.where(comp_ok, logp - 0.5 * d2 - 0.5 * logdet, -np.inf)
+    wj = np.exp(logw - logw.max())
+    wj /= wj.sum()
+    if full_turn:
+        # Put the branch cut opposite the posterior's circular mean: a mode near the old cut
+        # must not be split in two (which would give a variance above the uniform one).
+        centre = np.arctan2(wj @ np.sin(phis), wj @ np.cos(phis))
+        phis = centre + (phis - centre + np.pi) % (2 * np.pi) - np.pi
+    # moment matching over the full local vector (phi exact within a component, plus the
+    # variance of its bin so the grid never makes the result over-confident)
+    full_mean = np.empty((J, n))
+    full_mean[:, r_idx] = mu_post
+    full_mean[:, p] = phis
+    new_mean = wj @ full_mean
+    dm = full_mean - new_mean
+    new_cov = np.zeros((n, n))
+    new_cov[np.ix_(r_idx, r_idx)] = np.einsum("j,jab->ab", wj, cov_post)
+    new_cov[p, p] = spacing ** 2 / 12
+    new_cov += np.einsum("j,ja,jb->ab", wj, dm, dm)
+    ess = 1.0 / float(np.sum(wj ** 2))
+    return (LocalUpdate(True, new_mean, 0.5 * (new_cov + new_cov.T), 0.0), ess,
+            float(d2[comp_ok].min()))
+
+
+def inverse_projection_uv(model: CameraModel, obs: np.ndarray, pixel_std: float
+                          ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(u, v) mean (2,) and covariance (2, 2) of a camera's first observation (eq. 10).
+
+    The ROP offsets do not depend on the camera's position or angle, only on the pixel and its
+    noise delta ~ N(0, pixel_std^2 I): an unscented transform over delta through the inverse
+    projection. ``None`` when the ray misses the object's plane.
+    """
+    pts, w = sigma_points(np.asarray(obs, float), np.eye(2) * pixel_std ** 2, kappa=1.0)
+    ab, ok = model.ground_offset(pts)
+    if not np.all(ok):
+        return None
+    uv = np.stack([ab[:, 0], -ab[:, 1]], axis=1)    # v is to the right: minus the left offset
+    mu = w @ uv
+    d = uv - mu
+    return mu, (w[:, None] * d).T @ d

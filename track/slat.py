@@ -1,0 +1,109 @@
+"""One entry point for SLAT on a scenario: ``solve(scenario, method=...)``.
+
+Methods: ``kf`` (joint Kalman filter, section 3-4), ``bk`` (Boyen-Koller over camera cliques,
+section 6), ``batch`` (offline MAP smoother, Rahimi et al., initialised from the KF). The result
+is in the paper's gauge: the first camera to see the object at the origin with yaw 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from track.bk import BKFilter
+from track.engine import FilterRun, run_filter
+from track.junction_tree import JunctionTree, build_junction_tree
+from track.kf import JointKF
+from track.observation import models_from_scenario
+from track.scenario import Scenario
+
+__all__ = ["METHODS", "SlatResult", "run_bk", "run_kf", "solve"]
+
+METHODS = ("kf", "bk", "batch")
+
+
+@dataclass
+class SlatResult:
+    """Poses by camera name: (x, y, yaw) (3,) and cov (3, 3); trajectory (T, 2)."""
+
+    method: str
+    poses: dict[str, tuple[np.ndarray, np.ndarray]]
+    trajectory: np.ndarray
+    gauge: str
+    accepted: np.ndarray                    # (N,) rows the estimator used
+    step_time_s: np.ndarray | None = None   # filters: wall time per step
+    run: FilterRun | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+    rop: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # ROP blocks
+
+    def region_samples(self, name: str, n: int = 400, seed: int = 0) -> np.ndarray:
+        """(n, 2) camera positions drawn from the estimate: from the ROP Gaussian when there
+        is one (a ring for a camera seen once, Fig. 4b), else from the (x, y) Gaussian."""
+        rng = np.random.default_rng(seed)
+        if name in self.rop:
+            from track.rop import rop_to_absolute
+
+            m, P = self.rop[name]
+            x = rng.multivariate_normal(m, 0.5 * (P + P.T), n, check_valid="ignore")
+            return rop_to_absolute(x)[:, :2]
+        m, P = self.poses[name]
+        return rng.multivariate_normal(m[:2], P[:2, :2] + 1e-12 * np.eye(2), n)
+
+    def pose_json(self) -> dict[str, dict[str, Any]]:
+        return {n: {"x": float(m[0]), "y": float(m[1]), "yaw": float(m[2]),
+                    "cov": np.asarray(P).tolist()} for n, (m, P) in self.poses.items()}
+
+
+def _result(method: str, sc: Scenario, run: FilterRun, **info) -> SlatResult:
+    names = sc.camera_names
+    poses = {names[c]: mp for c, mp in run.poses().items()}
+    res = SlatResult(method, poses, run.trajectory[:, :2].copy(), names[run.gauge],
+                     run.accepted, run.step_time_s, run, info)
+    if hasattr(run.backend, "camera_block") and getattr(run.backend, "block", 5) == 5:
+        res.rop = {names[c]: run.backend.camera_block(c) for c in run.poses() if c != run.gauge}
+    return res
+
+
+def run_kf(sc: Scenario, linearisation: str = "hybrid",
+           progress: Callable[[int, int], None] | None = None) -> SlatResult:
+    """The joint KF with the given linearisation (hybrid, rop-ukf, abs-ukf, abs-ekf)."""
+    models = models_from_scenario(sc)
+    kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std, linearisation)
+    run = run_filter(sc.t, sc.cam, sc.uv, models, kf, sc.pixel_noise_std, steps=sc.steps,
+                     progress=progress)
+    return _result("kf", sc, run, linearisation=linearisation)
+
+
+def junction_tree_for(sc: Scenario, clique_size: int, gauge: int | None = None) -> JunctionTree:
+    """The BK junction tree of a scenario: co-observation topology, the gauge camera (default:
+    the first observing camera) as root and stateless."""
+    g = int(sc.cam[np.argmin(sc.t)]) if gauge is None else gauge
+    return build_junction_tree(sc.t, sc.cam, len(sc.cameras), clique_size, root=g, exclude=(g,))
+
+
+def run_bk(sc: Scenario, clique_size: int = 3,
+           progress: Callable[[int, int], None] | None = None) -> SlatResult:
+    """Centralised BK with cliques of ``clique_size`` cameras; per-camera marginals out."""
+    models = models_from_scenario(sc)
+    tree = junction_tree_for(sc, clique_size)
+    bk = BKFilter(models, tree, sc.pixel_noise_std, sc.velocity_noise_std)
+    run = run_filter(sc.t, sc.cam, sc.uv, models, bk, sc.pixel_noise_std, steps=sc.steps,
+                     progress=progress)
+    return _result("bk", sc, run, clique_size=clique_size, cliques=len(tree.cliques),
+                   messages=bk.messages)
+
+
+def solve(sc: Scenario, method: str = "kf", clique_size: int = 3,
+          progress: Callable[[int, int], None] | None = None) -> SlatResult:
+    if method == "kf":
+        return run_kf(sc, progress=progress)
+    if method == "bk":
+        return run_bk(sc, clique_size, progress=progress)
+    if method == "batch":
+        from track.batch import batch_map
+
+        return batch_map(sc, run_kf(sc, progress=progress))
+    raise ValueError(f"method must be one of {METHODS}")
