@@ -60,12 +60,15 @@ def run_one(n_heads: int, baud: int, seconds: float, pty: bool) -> dict:
             a = 0.3 * math.sin(k * 0.01)
             return [(h, a, -a) for h in heads]
 
-        control_cycle(goals(0))
-        s0 = bus.stats.snapshot()
-        control_cycle(goals(1))
-        s1 = bus.stats.snapshot()
-        packets = (s1["tx_packets"] - s0["tx_packets"]) + (s1["rx_packets"] - s0["rx_packets"])
-        nbytes = (s1["tx_bytes"] - s0["tx_bytes"]) + (s1["rx_bytes"] - s0["rx_bytes"])
+        counts = []               # a few cycles: the one without a retry is the cost
+        for k in range(5):
+            s0 = bus.stats.snapshot()
+            control_cycle(goals(k))
+            s1 = bus.stats.snapshot()
+            counts.append(((s1["tx_packets"] - s0["tx_packets"])
+                           + (s1["rx_packets"] - s0["rx_packets"]),
+                           (s1["tx_bytes"] - s0["tx_bytes"]) + (s1["rx_bytes"] - s0["rx_bytes"])))
+        packets, nbytes = min(counts)
         k, t0, c0 = 0, time.perf_counter(), time.process_time()
         retries0 = bus.stats.retries
         while time.perf_counter() - t0 < seconds:

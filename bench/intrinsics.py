@@ -154,13 +154,14 @@ def chessboard_texture(cols_sq: int, rows_sq: int, sq_px: int, margin_px: int) -
     return tex
 
 
-def bench_chessboard(n_views: int, seed: int) -> dict:
-    target = ChessboardTarget(9, 6, 0.025)
-    pitch = 0.5e-3  # 50-px squares of 25 mm
+def bench_chessboard(n_views: int, seed: int, square_m: float, depth_m: tuple[float, float]
+                     ) -> dict:
+    target = ChessboardTarget(9, 6, square_m)
+    pitch = square_m / 50  # 50 texture pixels per square
     tex = chessboard_texture(10, 7, 50, 40)
     size_m = (tex.shape[1] * pitch, tex.shape[0] * pitch)
     poses = plane_poses(n_views, size_m, K_TRUE, IMAGE_SIZE, seed=seed + 1,
-                        depth_m=(0.35, 0.6), max_tilt_deg=45.0)
+                        depth_m=depth_m, max_tilt_deg=45.0)
     frames = [render(tex, pitch, R, t, noise_std=1.0, seed=100 + i, background=128)
               for i, (R, t) in enumerate(poses)]
     plain, ours = [], []
@@ -169,14 +170,16 @@ def bench_chessboard(n_views: int, seed: int) -> dict:
         found, c = cv2.findChessboardCorners(img, (9, 6))
         if found:
             c = cv2.cornerSubPix(img, c, (11, 11), (-1, -1), crit)
-            plain.append((np.column_stack([np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 0.025,
+            plain.append((np.column_stack([np.mgrid[0:9, 0:6].T.reshape(-1, 2) * square_m,
                                            np.zeros(54)]), c.reshape(-1, 2)))
         r = detect_chessboard(img, target)
         if r is not None:
             ours.append(View(r[0], r[1], f"view{i:02d}"))
     rms, K, dist = opencv_calibrate(plain)
     res = calibrate_views(ours, IMAGE_SIZE)
-    return {"views_rendered": n_views,
+    sq_px = K_TRUE[0, 0] * square_m / np.array(depth_m)
+    return {"views_rendered": n_views, "square_m": square_m, "depth_m": list(depth_m),
+            "square_px_range": [float(sq_px[1]), float(sq_px[0])],
             "opencv_plain": {**scores(K, dist), "rms_px": rms, "views_used": len(plain)},
             "ours": {**scores(res.K, res.dist), "rms_px": res.rms_px,
                      "views_used": res.views_used, "k3": res.k3}}
@@ -208,8 +211,11 @@ def main() -> int:
     print(json.dumps(out["real_chessboard"], indent=1), flush=True)
     out["pattern"] = bench_pattern(args.views, args.seed)
     print(json.dumps(out["pattern"], indent=1), flush=True)
-    out["chessboard_render"] = bench_chessboard(args.views, args.seed)
+    # Small squares (25 mm at 0.35-0.6 m: 22-37 px) and large ones (40 mm at 0.45-0.7 m).
+    out["chessboard_render"] = bench_chessboard(args.views, args.seed, 0.025, (0.35, 0.6))
     print(json.dumps(out["chessboard_render"], indent=1), flush=True)
+    out["chessboard_render_large"] = bench_chessboard(args.views, args.seed, 0.04, (0.45, 0.7))
+    print(json.dumps(out["chessboard_render_large"], indent=1), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     return 0

@@ -14,16 +14,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig.viz_slat import plot_png  # noqa: E402
-from track import synth  # noqa: E402
-from track.batch import batch_map  # noqa: E402
-from track.gauge import errors, truth_in_gauge  # noqa: E402
-from track.scenario import Scenario  # noqa: E402
-from track.slat import run_bk, run_kf  # noqa: E402
+from rig.viz_slat import plot_png
+from track import synth
+from track.batch import batch_map
+from track.gauge import errors, truth_in_gauge
+from track.scenario import Scenario
+from track.slat import run_bk, run_kf
 
 
 def _row(res, truth, seconds):
@@ -87,7 +85,7 @@ def timing(sizes, out: Path, steps: int = 300):
         bk = run_bk(sub, 3)
         a, b = kf.step_time_s[kf.run.first_step:], bk.step_time_s[bk.run.first_step:]
         rows.append({"cameras": len(sc.cameras), "kf_ms": 1e3 * float(a.mean()),
-                     "bk3_ms": 1e3 * float(b.mean()), "steps": int(len(a))})
+                     "bk3_ms": 1e3 * float(b.mean()), "steps": len(a)})
         print("timing", json.dumps(rows[-1]), flush=True)
     import matplotlib
 

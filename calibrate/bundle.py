@@ -21,8 +21,8 @@ from scipy.optimize import least_squares
 
 from drivers.errors import SolverError
 
-__all__ = ["BundleResult", "bundle_adjust", "project_normalised", "residuals_px",
-           "jacobian", "rodrigues_batch"]
+__all__ = ["BundleResult", "bundle_adjust", "jacobian", "jacobian_blocks", "project_normalised",
+           "residuals_px", "rodrigues_batch"]
 
 
 def _mv(A: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -196,9 +196,10 @@ def _schur_lm(rvecs, tvecs, points, cam, pt, xy_n, focal_px, layout: _Layout, lo
         return e, _robust_cost(np.linalg.norm(e, axis=1), loss, scale)
 
     e, cost = cost_of(x)
-    lam, it, rel = 1e-3, 0, 1.0
+    lam, rel, n_iter = 1e-3, 1.0, 0
     eye3, eye6 = np.eye(3), np.eye(6 * Cf)
-    for it in range(1, max_iter + 1):
+    for _ in range(max_iter):
+        n_iter += 1
         r, t, X = layout.unpack(x, rvecs, tvecs)
         Jc, Jp = jacobian_blocks(r, t, X, cam, pt, focal_px)
         w = _robust_weights(np.linalg.norm(e, axis=1), loss, scale)[:, None, None]
@@ -244,7 +245,7 @@ def _schur_lm(rvecs, tvecs, points, cam, pt, xy_n, focal_px, layout: _Layout, lo
             lam *= 8
         if not improved or rel < 1e-10:
             break
-    return x, it
+    return x, n_iter
 
 
 def bundle_adjust(

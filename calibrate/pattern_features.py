@@ -54,6 +54,14 @@ class PatternDetection:
     def found(self) -> bool:
         return len(self.image_xy) > 0
 
+    @property
+    def scale(self) -> float:
+        """Image pixels per pattern pixel at the centre of the points (0 when not found)."""
+        if self.H is None or not self.found:
+            return 0.0
+        J = _homography_jacobian(self.H, self.pattern_xy.mean(0)[None])[0]
+        return float(np.sqrt(abs(np.linalg.det(J))))
+
 
 def _local_affine(src: np.ndarray, dst: np.ndarray, tree: cKDTree, query: np.ndarray, k: int,
                   exclude_self: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -81,9 +89,9 @@ class PatternDetector:
     """Detects one :class:`~calibrate.pattern.Pattern` in frames (build once, call many times)."""
 
     def __init__(self, pattern: Pattern, db: PatternDB | None = None, *,
-                 coarse_levels: tuple[int, ...] = (1, 2, 3), coarse_features: int = 1500,
-                 ratio: float = 0.8, grid_px: float = 14.0, half_window: int = 6,
-                 max_field_px: float = 0.3) -> None:
+                 coarse_levels: tuple[int, ...] = (2, 3), coarse_features: int = 600,
+                 ratio: float = 0.8, grid_px: float = 16.0, half_window: int = 5,
+                 max_field_px: float = 0.3, max_points: int = 350) -> None:
         self.pattern = pattern
         self.db = db if db is not None else load_db(pattern)
         sel = np.isin(self.db.level, coarse_levels)
@@ -97,6 +105,7 @@ class PatternDetector:
         self.grid_px = grid_px
         self.half_window = half_window
         self.max_field_px = max_field_px
+        self.max_points = max_points
         self.pyramid = PatternPyramid(pattern.image)
 
     def detect(self, frame: np.ndarray) -> PatternDetection:
@@ -185,7 +194,12 @@ class PatternDetector:
         m = self.half_window + 3
         inside = ((pred[:, 0] >= m) & (pred[:, 0] <= w - 1 - m) & (pred[:, 1] >= m)
                   & (pred[:, 1] <= h - 1 - m))
-        return g[inside], pred[inside], A[inside]
+        g, pred, A = g[inside], pred[inside], A[inside]
+        if len(g) > self.max_points:
+            # A screen filling the view: keep an even subset (time per view stays bounded).
+            keep = np.linspace(0, len(g) - 1, self.max_points).round().astype(int)
+            g, pred, A = g[keep], pred[keep], A[keep]
+        return g, pred, A
 
 
 def _homography_jacobian(H: np.ndarray, xy: np.ndarray) -> np.ndarray:

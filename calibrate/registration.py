@@ -17,6 +17,7 @@ The paper's weak point is that one badly estimated triplet ruins its whole group
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -55,11 +56,26 @@ def _pair_geometry(rec: Triplet, a: int, b: int) -> tuple[np.ndarray, np.ndarray
     return Rb @ Ra.T, d / max(np.linalg.norm(d), 1e-12)
 
 
-def cycle_check(triplets: list[Triplet], th: Thresholds) -> dict[int, str]:
-    """Indices of triplets inconsistent with their neighbours, with the reason."""
+def _disagreement(g1, g2) -> tuple[float, float]:
+    (R1, d1), (R2, d2) = g1, g2
+    return (rotation_angle_deg(R1.T @ R2),
+            float(np.degrees(np.arccos(np.clip(d1 @ d2, -1, 1)))))
+
+
+def cycle_check(triplets: list[Triplet], th: Thresholds,
+                arbiter: Callable[[int, int], tuple | None] | None = None) -> dict[int, str]:
+    """Indices of triplets inconsistent with their neighbours, with the reason.
+
+    Every two triplets sharing two cameras must agree on that pair's relative rotation and
+    baseline direction. When they do not, ``arbiter(a, b)`` (the pair's own two-view
+    geometry, as ``(R_b_a, unit baseline in a)``) says which one is wrong; without an arbiter,
+    or when it agrees with neither, a triplet is left out when it disagrees with more
+    neighbours than it agrees with.
+    """
     agree = np.zeros(len(triplets), int)
     disagree = np.zeros(len(triplets), int)
-    why: dict[int, list[str]] = {}
+    blamed: dict[int, str] = {}
+    why: dict[int, str] = {}
     for i, ti in enumerate(triplets):
         for j in range(i + 1, len(triplets)):
             tj = triplets[j]
@@ -67,39 +83,29 @@ def cycle_check(triplets: list[Triplet], th: Thresholds) -> dict[int, str]:
             if len(shared) < 2:
                 continue
             a, b = shared[:2]
-            Ri, di = _pair_geometry(ti, a, b)
-            Rj, dj = _pair_geometry(tj, a, b)
-            rot = rotation_angle_deg(Ri.T @ Rj)
-            ang = float(np.degrees(np.arccos(np.clip(di @ dj, -1, 1))))
-            if rot > th.max_rot_deg or ang > th.max_dir_deg:
-                disagree[[i, j]] += 1
-                msg = f"disagrees with another triplet on a shared pair by {rot:.2f} deg " \
-                      f"rotation, {ang:.2f} deg baseline direction"
-                why.setdefault(i, []).append(msg)
-                why.setdefault(j, []).append(msg)
-            else:
+            gi, gj = _pair_geometry(ti, a, b), _pair_geometry(tj, a, b)
+            rot, ang = _disagreement(gi, gj)
+            if rot <= th.max_rot_deg and ang <= th.max_dir_deg:
                 agree[[i, j]] += 1
-    bad: dict[int, str] = {}
-    # Remove the worst offender first: its partners' disagreements may all be its fault.
-    while True:
-        score = np.where(disagree > agree, disagree - agree, 0)
-        score[list(bad)] = 0
-        if score.max() <= 0:
-            break
-        k = int(np.argmax(score))
-        bad[k] = why[k][0]
-        for j, tj in enumerate(triplets):
-            if j != k and j not in bad and len(set(tj.cams) & set(triplets[k].cams)) >= 2:
-                # Undo k's votes on its neighbours.
-                a, b = sorted(set(tj.cams) & set(triplets[k].cams))[:2]
-                Rk, dk = _pair_geometry(triplets[k], a, b)
-                Rj, dj = _pair_geometry(tj, a, b)
-                ok = (rotation_angle_deg(Rk.T @ Rj) <= th.max_rot_deg
-                      and np.degrees(np.arccos(np.clip(dk @ dj, -1, 1))) <= th.max_dir_deg)
-                if ok:
-                    agree[j] -= 1
-                else:
-                    disagree[j] -= 1
+                continue
+            msg = (f"disagrees with another triplet on a shared pair by {rot:.2f} deg "
+                   f"rotation, {ang:.2f} deg baseline direction")
+            ref = arbiter(a, b) if arbiter else None
+            if ref is not None:
+                ei, ej = _disagreement(gi, ref), _disagreement(gj, ref)
+                ok_i = ei[0] <= th.max_rot_deg and ei[1] <= th.max_dir_deg
+                ok_j = ej[0] <= th.max_rot_deg and ej[1] <= th.max_dir_deg
+                if ok_i != ok_j:
+                    loser = j if ok_i else i
+                    blamed.setdefault(loser, msg + " (the pair's own two-view geometry "
+                                              "sides with the other)")
+                    continue
+            disagree[[i, j]] += 1
+            why.setdefault(i, msg)
+            why.setdefault(j, msg)
+    bad = dict(blamed)
+    for k in np.flatnonzero(disagree > agree):
+        bad.setdefault(int(k), why[int(k)])
     return bad
 
 
@@ -195,13 +201,14 @@ GROUP_THRESHOLDS = Thresholds(max_rms_px=6.0, max_rot_deg=2.0, max_dir_deg=10.0,
 
 def register_all(triplets: list[Triplet], tracks: Tracks, *, group_size: int = 5,
                  th: Thresholds | None = None, th_groups: Thresholds | None = None,
-                 refine=None) -> Registration:
+                 refine=None, arbiter=None) -> Registration:
     """Triplets -> subgroups of up to ``group_size`` cameras -> one group, leaving out the bad.
 
     ``th`` checks triplets entering a subgroup; ``th_groups`` (looser: a chain of subgroups
     drifts, and closing a loop shows the drift, which the final bundle adjustment removes)
     checks subgroups merging. ``refine(rec) -> rec`` (optional) is applied to each finished
     subgroup (a bundle adjustment), so later registrations start from the best structure.
+    ``arbiter`` settles disputes between triplets (see :func:`cycle_check`).
     """
     th = th or Thresholds()
     th_groups = th_groups or GROUP_THRESHOLDS
@@ -212,7 +219,7 @@ def register_all(triplets: list[Triplet], tracks: Tracks, *, group_size: int = 5
             good.append(tr)
         else:
             out.rejected.append((tr.cams, tr.reason))
-    bad = cycle_check(good, th)
+    bad = cycle_check(good, th, arbiter)
     for k, why in bad.items():
         out.rejected.append((good[k].cams, why))
     unused = [t for k, t in enumerate(good) if k not in bad]

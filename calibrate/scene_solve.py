@@ -16,7 +16,13 @@ from calibrate.bundle import bundle_adjust
 from calibrate.multiview import triangulate_many
 from calibrate.registration import Thresholds, register_all
 from calibrate.tracks import Tracks
-from calibrate.triplets import Triplet, choose_triplets, pair_counts, reconstruct_triplet
+from calibrate.triplets import (
+    Triplet,
+    choose_triplets,
+    pair_counts,
+    reconstruct_triplet,
+    two_view,
+)
 from drivers.errors import CalibrationError
 
 __all__ = ["SceneSolution", "solve_tracks"]
@@ -49,7 +55,7 @@ def _ba(rec: Triplet, tracks: Tracks, *, outlier_px: float = 3.0, fixed=(0,),
     xy = tracks.xy_n[sel]
     X, ok = triangulate_many(rec.R, rec.t, cl, pl, xy, len(ids))
     # Prefer the registered structure where it exists (better than one more DLT).
-    have, ia, ib = np.intersect1d(ids, rec.track_ids, return_indices=True)
+    _, ia, ib = np.intersect1d(ids, rec.track_ids, return_indices=True)
     X[ia], ok[ia] = rec.X[ib], True
     use = ok[pl]
     remap = -np.ones(len(ids), int)
@@ -62,9 +68,46 @@ def _ba(rec: Triplet, tracks: Tracks, *, outlier_px: float = 3.0, fixed=(0,),
     inl_pts = np.zeros(int(ok.sum()), bool)
     inl_pts[remap[pl[use]][ba.inliers]] = True
     out = Triplet(cams, R, ba.tvecs, ids[ok][inl_pts], ba.points[inl_pts], ba.rms_px)
-    info = {"cam": np.array(cams)[cl[use]], "track": ids[pl[use]], "err_px": ba.residual_px,
+    info = {"cam": np.array(tracks.cameras)[np.array(cams)[cl[use]]], "track": ids[pl[use]],
+            "err_px": ba.residual_px,
             "inlier": ba.inliers}
     return out, info
+
+
+def _resect(group: Triplet, tracks: Tracks, min_points: int, thresh_px: float
+            ) -> tuple[Triplet, list[int]]:
+    """Add cameras outside the group that see ``min_points`` of its points (PnP + RANSAC).
+
+    A camera whose triplets were all left out, or whose chain of triplets broke, is still
+    linked when it sees enough of the reconstructed scene.
+    """
+    added: list[int] = []
+    while True:
+        best = None
+        for c in range(len(tracks.cameras)):
+            if c in group.cams:
+                continue
+            sel = (tracks.cam == c) & np.isin(tracks.track, group.track_ids)
+            if sel.sum() >= min_points and (best is None or sel.sum() > best[1].sum()):
+                best = (c, sel)
+        if best is None:
+            return group, added
+        c, sel = best
+        X = group.X[np.searchsorted(group.track_ids, tracks.track[sel])]
+        f = float(tracks.focal_px[c])
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            X, tracks.xy_n[sel], np.eye(3), None, reprojectionError=3 * thresh_px / f,
+            confidence=0.9999, flags=cv2.SOLVEPNP_EPNP)
+        if not ok or inl is None or len(inl) < min_points:
+            return group, added
+        rvec, tvec = cv2.solvePnPRefineLM(X[inl.ravel()], tracks.xy_n[sel][inl.ravel()],
+                                          np.eye(3), None, rvec, tvec)
+        group = Triplet(group.cams + [c], np.concatenate([group.R, cv2.Rodrigues(rvec)[0][None]]),
+                        np.concatenate([group.t, tvec.reshape(1, 3)]), group.track_ids, group.X,
+                        group.rms_px)
+        added.append(c)
+        # Triangulate what the new camera adds, so the next one can be resected from it.
+        group = _ba(group, tracks, loss_scale_px=thresh_px, outlier_px=3 * thresh_px)[0]
 
 
 def _why_unlinked(c: int, tracks: Tracks, pairs: dict, tri_cams: set, main: set,
@@ -118,10 +161,20 @@ def solve_tracks(
     def refine(g: Triplet) -> Triplet:
         return _ba(g, tracks, loss_scale_px=thresh_px, outlier_px=3 * thresh_px)[0]
 
-    reg = register_all(triplets, tracks, group_size=group_size, th=th, refine=refine)
+    def arbiter(a: int, b: int):
+        return two_view(tracks, a, b, thresh_px=thresh_px)
+
+    reg = register_all(triplets, tracks, group_size=group_size, th=th, refine=refine,
+                       arbiter=arbiter)
     if progress:
         progress("registration", 1, 1)
     group, info = _ba(reg.group, tracks, loss_scale_px=thresh_px, outlier_px=3 * thresh_px)
+    group, resected = _resect(group, tracks, min_pair, thresh_px)
+    if resected:
+        reg.log.append("linked by resection (PnP on the group's points): "
+                       + ", ".join(tracks.cameras[c] for c in resected))
+        group, info = _ba(group, tracks, loss_scale_px=thresh_px, outlier_px=3 * thresh_px,
+                          fixed=(0,))
     if progress:
         progress("bundle adjustment", 1, 1)
     # Relative frame: the cameras' centroid at the origin, mean distance to it 1.

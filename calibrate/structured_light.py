@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Sequence", "decode", "dense_correspondences", "make_sequence"]
+__all__ = ["ScreenMap", "Sequence", "decode", "dense_correspondences", "make_sequence",
+           "screen_map_points"]
 
 
 @dataclass
@@ -81,22 +82,26 @@ class ScreenMap:
 
 
 def _decode_axis(frames: dict[str, np.ndarray], seq: Sequence, axis: str, nb: int,
-                 ok: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 rng: np.ndarray, min_margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     unit = seq.period_px // 4
-    gray = np.zeros(ok.shape, np.int64)
-    margin = np.full(ok.shape, np.inf)
+    gray = np.zeros(rng.shape, np.int64)
+    margin = np.full(rng.shape, np.inf)
     for b in range(nb - 1, -1, -1):
         d = frames[f"gray_{axis}{b}"] - frames[f"gray_{axis}{b}_inv"]
         gray |= (d > 0).astype(np.int64) << b
-        margin = np.minimum(margin, np.abs(d))
+        if b >= 2:
+            # Bits that pick the period must be clear-cut: an error there shifts by whole
+            # periods, which the phase cannot notice. Errors in bits 0-1 (stripes finer than a
+            # period) shift by a fraction of a period, and the agreement test below sees them.
+            margin = np.minimum(margin, np.abs(d) / np.maximum(rng, 1e-9))
     idx = gray.copy()
     shift = gray >> 1
     while np.any(shift):
         idx ^= shift
         shift >>= 1
     coarse = (idx + 0.5) * unit - 0.5  # centre of the stripe, screen px
-    s = np.zeros(ok.shape)
-    c = np.zeros(ok.shape)
+    s = np.zeros(rng.shape)
+    c = np.zeros(rng.shape)
     for k in range(seq.steps):
         a = 2 * np.pi * k / seq.steps
         img = frames[f"phase_{axis}{k}"]
@@ -108,20 +113,25 @@ def _decode_axis(frames: dict[str, np.ndarray], seq: Sequence, axis: str, nb: in
     coord = fine + seq.period_px * np.round((coarse - fine) / seq.period_px)
     # The Gray stripe and the phase must agree (within the stripe): else a bit flipped.
     agree = np.abs(coord - coarse) <= 0.5 * unit + 1.0
-    return coord, mod, agree & (margin > 0)
+    return coord, mod, agree & (margin > min_margin)
 
 
 def decode(images: list[np.ndarray], seq: Sequence, *, min_range: float = 30.0,
-           min_modulation: float = 10.0) -> ScreenMap:
-    """Decode the camera's frames of ``seq`` (same order) into a :class:`ScreenMap`."""
+           min_modulation: float = 10.0, min_margin: float = 0.1) -> ScreenMap:
+    """Decode the camera's frames of ``seq`` (same order) into a :class:`ScreenMap`.
+
+    A pixel is valid when white and black differ by ``min_range`` grey levels, the sinusoids'
+    amplitude exceeds ``min_modulation``, every period-picking Gray bit differs from its
+    inverse by ``min_margin`` of that range, and Gray code and phase agree.
+    """
     if len(images) != len(seq.frames):
         raise ValueError(f"expected {len(seq.frames)} frames of the sequence, got {len(images)}")
     f = {n: np.asarray(im, np.float64) if np.ndim(im) == 2 else
          np.asarray(im, np.float64).mean(axis=2) for n, im in zip(seq.names, images)}
     rng = f["white"] - f["black"]
     ok = rng > min_range
-    x, mx, okx = _decode_axis(f, seq, "x", seq.gray_bits[0], ok)
-    y, my, oky = _decode_axis(f, seq, "y", seq.gray_bits[1], ok)
+    x, mx, okx = _decode_axis(f, seq, "x", seq.gray_bits[0], rng, min_margin)
+    y, my, oky = _decode_axis(f, seq, "y", seq.gray_bits[1], rng, min_margin)
     mod = np.minimum(mx, my)
     valid = (ok & okx & oky & (mod > min_modulation) & (x >= -0.5) & (x <= seq.width_px - 0.5)
              & (y >= -0.5) & (y <= seq.height_px - 0.5))
@@ -145,3 +155,12 @@ def dense_correspondences(m: ScreenMap, step_px: int = 8, border_px: int = 2
     cam = np.column_stack([xs[keep], ys[keep]]).astype(np.float64)
     scr = np.column_stack([m.x[ys, xs][keep], m.y[ys, xs][keep]])
     return cam, scr
+
+
+def screen_map_points(m: ScreenMap, pixel_pitch_m: float, step_px: int = 8
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Object points (N, 3) on the screen plane (the pattern's frame: pixel centre (x, y) at
+    ``((x + 0.5) p, (y + 0.5) p, 0)``) and their camera pixels (N, 2), for calibration."""
+    cam, scr = dense_correspondences(m, step_px)
+    obj = np.column_stack([(scr + 0.5) * pixel_pitch_m, np.zeros(len(scr))])
+    return obj, cam

@@ -31,6 +31,7 @@ class Tracks:
     xy_n: np.ndarray     # (M, 2)
     focal_px: np.ndarray  # (C,)
     n_tracks: int
+    kp: np.ndarray | None = None  # (M,) keypoint index in its camera's features, if any
 
     def views_of(self, cams: list[int]) -> np.ndarray:
         """(n_tracks,) number of the given cameras seeing each track."""
@@ -39,7 +40,8 @@ class Tracks:
 
     def subset(self, mask: np.ndarray) -> Tracks:
         return Tracks(self.cameras, self.cam[mask], self.track[mask], self.xy_px[mask],
-                      self.xy_n[mask], self.focal_px, self.n_tracks)
+                      self.xy_n[mask], self.focal_px, self.n_tracks,
+                      None if self.kp is None else self.kp[mask])
 
 
 def normalise(xy_px: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -82,12 +84,12 @@ def build_tracks(
     _, track = np.unique(roots, return_inverse=True)
     xy_px = np.zeros((len(nodes), 2))
     xy_n = np.zeros((len(nodes), 2))
+    kp = nodes - offsets[cam_of]
     for c in range(len(cameras)):
         sel = cam_of == c
-        local = nodes[sel] - offsets[c]
-        xy_px[sel] = keypoints_px[c][local]
+        xy_px[sel] = keypoints_px[c][kp[sel]]
         xy_n[sel] = normalise(xy_px[sel], Ks[c], dists[c])
     focal = np.array([(K[0, 0] + K[1, 1]) / 2 for K in Ks])
     n_tracks = int(track.max()) + 1 if len(track) else 0
     return Tracks(list(cameras), cam_of.astype(int), track.astype(int), xy_px, xy_n, focal,
-                  n_tracks)
+                  n_tracks, kp.astype(int))

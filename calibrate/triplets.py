@@ -200,3 +200,34 @@ def reconstruct_triplet(
     elif n3 < min_points:
         out.ok, out.reason = False, f"triplet {names}: only {n3} consistent three-view points"
     return out
+
+
+def two_view(tracks: Tracks, a: int, b: int, *, thresh_px: float = 1.0
+             ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Relative pose of cameras ``a``, ``b`` alone (essential matrix, then a two-view bundle
+    adjustment): ``R_b_a`` and the unit baseline direction in camera a. None when too weak.
+
+    The independent opinion that settles a dispute between two triplets about this pair.
+    """
+    cam_l, pt_l, xy, ids = _obs(tracks, [a, b])
+    if len(ids) < 15:
+        return None
+    table = np.full((2, len(ids), 2), np.nan)
+    table[cam_l, pt_l] = xy
+    f = float(np.mean(tracks.focal_px[[a, b]]))
+    e = _essential(table[0], table[1], thresh_px / f)
+    if e is None:
+        return None
+    R = np.stack([np.eye(3), e[0]])
+    t = np.stack([np.zeros(3), e[1]])
+    X, good = triangulate_many(R, t, cam_l, pt_l, xy, len(ids))
+    keep = good[pt_l]
+    remap = -np.ones(len(ids), int)
+    remap[good] = np.arange(int(good.sum()))
+    rv = np.array([cv2.Rodrigues(Ri)[0].ravel() for Ri in R])
+    ba = bundle_adjust(rv, t, X[good], cam_l[keep], remap[pt_l[keep]], xy[keep],
+                       tracks.focal_px[[a, b]], fixed_cameras=(0,), loss_scale_px=thresh_px,
+                       outlier_px=3 * thresh_px)
+    Rb = cv2.Rodrigues(ba.rvecs[1])[0]
+    c_b = -Rb.T @ ba.tvecs[1]
+    return Rb, c_b / max(np.linalg.norm(c_b), 1e-12)

@@ -38,30 +38,28 @@ __all__ = ["bk_structure", "faults_from_json", "faults_to_json", "run_distribute
 
 
 def bk_structure(sc: Scenario, clique_size: int
-                 ) -> tuple[list[list[str]], list[tuple[int, int]], list[str]]:
-    """The BK cliques (camera names), junction tree edges and each clique's own camera.
+                 ) -> tuple[list[list[str]], list[tuple[int, int]]]:
+    """The centralised BK filter's cliques (camera names) and junction tree edges.
 
-    The centralised filter's tree (``track.junction_tree``): one clique per observed camera,
-    the camera and its ``clique_size - 1`` nearest ancestors in the co-observation tree rooted
-    at the gauge; the gauge carries no state, so it is in no clique and holds the root (M only).
+    ``track.slat.junction_tree_for``, exactly as ``run_bk`` uses it: the gauge carries no state
+    and is in no clique; M is in every clique.
     """
-    from track.distributed.slat_model import find_gauge
-    from track.junction_tree import build_junction_tree
+    from track.slat import junction_tree_for
 
-    gauge, row = find_gauge(sc)
     names = sc.camera_names
-    jt = build_junction_tree(sc.t[row:], sc.cam[row:], len(names), clique_size, root=gauge,
-                             exclude=(gauge,))
-    owners = []
-    for cl in jt.cliques:
-        owners.append(names[cl[0]] if cl else names[gauge])
+    jt = junction_tree_for(sc, clique_size)
     return ([[names[c] for c in cl] for cl in jt.cliques],
-            [(int(a), int(b)) for a, b in jt.edges], owners)
+            [(int(a), int(b)) for a, b in jt.edges])
 
 
 def slat_layout(sc: Scenario, clique_size: int, *, redundancy: int = 1) -> Layout:
-    cliques, edges, owners = bk_structure(sc, clique_size)
-    return make_layout(sc.camera_names, cliques, edges, owners=owners, redundancy=redundancy)
+    """Who holds which clique: every camera a clique with its pose (the gauge: clique 0)."""
+    from track.distributed.slat_model import find_gauge
+
+    cliques, edges = bk_structure(sc, clique_size)
+    gauge = sc.camera_names[find_gauge(sc)[0]]
+    return make_layout(sc.camera_names, cliques, edges, redundancy=redundancy,
+                       stateless=(gauge,), partial=True)
 
 
 def faults_to_json(plan: FaultPlan) -> dict[str, Any]:
@@ -83,7 +81,7 @@ def faults_from_json(doc: dict[str, Any]) -> FaultPlan:
 
 
 def run_distributed(scenario: str | Path | Scenario, *, loss: float = 0.0, epochs: int = 20,
-                    clique_size: int = 2, out: str | Path | None = None, seed: int = 0,
+                    clique_size: int = 3, out: str | Path | None = None, seed: int = 0,
                     faults: FaultPlan | None = None, redundancy: int = 1,
                     mode: str = "processes", layout: Layout | None = None,
                     epoch_timeout_s: float = 5.0, join_timeout_s: float = 90.0,
@@ -187,7 +185,7 @@ def _run_processes(sc, scenario, layout, plan, steps, epochs, epoch_timeout_s, j
         scen_dir = Path(scenario)
     write_json(run_dir / "layout.json", layout.to_json())
     write_json(run_dir / "faults.json", faults_to_json(plan))
-    names = list(layout.cameras)
+    names = list(layout.nodes)
     ports = _free_ports(host, len(names) + 1)
     clock_ep = f"tcp/{host}:{ports[0]}"
     endpoints = {n: f"tcp/{host}:{p}" for n, p in zip(names, ports[1:])}

@@ -89,6 +89,8 @@ class Patient:
                 comm = r if isinstance(r, int) else (r[0] if first else r[1])
                 if comm != sdk.COMM_RX_TIMEOUT:
                     return r
+                time.sleep(0.1)          # let a late reply arrive, then drop it: the SDK
+                args[0].clearPort()      # would take it as the answer to the next request
             return r
         return call
 

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
 from track import synth
 
 
-@lru_cache(maxsize=None)
+@cache
 def small_tower(seed: int = 3, false_rate: float = 0.0):
     """The tower layout walked once (12 cameras, ~300 steps), optionally with false rows."""
     rng = np.random.default_rng(seed)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from coverage_helpers import tiny_instance
 
 from rig.coverage.evaluate import evaluate
 from rig.coverage.instance import CoverageCamera, CoverageInstance
@@ -20,7 +21,6 @@ from rig.coverage.visibility import (
     rot_y,
     sample_angles,
 )
-from coverage_helpers import tiny_instance
 
 
 def test_paper_rotations_are_eqs_23_24():
@@ -122,7 +122,7 @@ def test_occlusion_agrees_with_dense_sampling():
 def test_table_matches_evaluator_for_every_pose(seed):
     inst = tiny_instance(seed, boxes=3, weighted=seed % 2 == 1)
     T = build_table(inst)
-    for n, name in enumerate(T.names):
+    for n, _name in enumerate(T.names):
         for k in range(T.n_poses(n)):
             choice = np.zeros(T.n_cameras, dtype=int)
             choice[n] = k

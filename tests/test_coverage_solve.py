@@ -30,7 +30,7 @@ def case(request):
 
 
 def test_milp_matches_brute_force(case):
-    inst, best, T = case
+    _inst, best, T = case
     r = solve_milp(T, 30)
     assert r.optimal
     assert r.value / T.total_weight == pytest.approx(best, abs=1e-12)
@@ -38,7 +38,7 @@ def test_milp_matches_brute_force(case):
 
 
 def test_heuristic_and_bounds(case):
-    inst, best, T = case
+    _inst, best, T = case
     opt = best * T.total_weight
     choice, value, _ = solve_heuristic(T, 0.5, seed=1)
     assert value <= opt + 1e-9
@@ -55,7 +55,7 @@ def test_heuristic_and_bounds(case):
 
 
 def test_solve_plan_is_checked_by_the_evaluator(case):
-    inst, best, T = case
+    inst, best, _T = case
     for method in ("auto", "heuristic"):
         plan = solve(inst, time_limit_s=2.0, method=method)
         ev = evaluate_plan(inst, plan)
@@ -110,7 +110,7 @@ def test_time_limit_is_respected():
 def test_m2_surrogate_greedy_beats_nothing():
     inst = tiny_instance(7, n_cams=4, M=2)
     T = build_table(inst)
-    choice, value, _ = solve_heuristic(T, 0.5)
+    _choice, value, _ = solve_heuristic(T, 0.5)
     best, _ = brute_force(inst)
     assert value / T.total_weight == pytest.approx(best, abs=0.05)
 

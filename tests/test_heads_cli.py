@@ -8,6 +8,8 @@ import pytest
 from conftest import assert_one_line_error, run_rig
 from heads_helpers import cli_sim_bus, read_raw
 
+from rig.cli import main
+
 GOAL, TORQUE, PROFILE_VELOCITY = 116, 64, 112
 
 
@@ -54,6 +56,18 @@ def test_out_of_range_is_refused_and_nothing_written():
             assert read_raw(path, sid, GOAL, 4) == 2048
             assert read_raw(path, sid, TORQUE, 1) == 0
             assert read_raw(path, sid, PROFILE_VELOCITY, 4) == 0     # not even the profile
+
+
+def test_move_finds_the_baud_rate_when_none_is_given():
+    with cli_sim_bus("--ids", "1,2", "--speed", "5", "--baud", "1000000") as path:
+        proc = run_rig("heads", "move", "--port", path, "--pan-id", "1", "--tilt-id", "2",
+                       "--pan", "-10", "--tilt", "5", "--json", timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout)["goal_ticks"] == [2048 - 114, 2048 + 57]
+        proc = run_rig("heads", "torque", "off", "--port", path, "--pan-id", "1",
+                       "--tilt-id", "2", "--baud", "1000000", timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        assert read_raw(path, 1, TORQUE, 1, baud=1000000) == 0
 
 
 @pytest.mark.parametrize("after", ["0", "1"])
@@ -111,19 +125,24 @@ head = "a"
     (["heads", "scan", "--port", "nope://x"], "unknown scheme"),
     (["heads"], "needs an action"),
     (["sim-bus", "--faults", "gremlins=1"], "unknown gremlins"),
+    (["heads", "move", "--port", "/dev/ttyUSB0", "--pan-id", "1", "--tilt-id", "1", "--pan",
+      "0", "--tilt", "0"], "must differ"),
 ])
-def test_bad_input_exits_2(args, needle):
-    assert_one_line_error(run_rig(*args, timeout=60), 2, needle)
+def test_bad_input_exits_2(args, needle, capsys):
+    # in-process (the same main() the console script runs) to keep the suite fast
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and needle in err[0], err
 
 
-def test_missing_port_exits_1():
-    proc = run_rig("heads", "scan", "--port", "/dev/does-not-exist", "--baud", "57600",
-                   timeout=60)
-    assert_one_line_error(proc, 1, "cannot open the port")
+def test_missing_port_exits_1(capsys):
+    assert main(["heads", "scan", "--port", "/dev/does-not-exist", "--baud", "57600"]) == 1
+    assert "cannot open the port" in capsys.readouterr().err
 
 
-def test_help_teaches_with_examples():
-    proc = run_rig("heads", "--help", timeout=60)
-    assert proc.returncode == 0 and "rig heads move --port" in proc.stdout
-    proc = run_rig("sim-bus", "--help", timeout=60)
-    assert proc.returncode == 0 and "hwerr=ID:NAME@N" in proc.stdout
+def test_help_teaches_with_examples(capsys):
+    for args, needle in ((["heads", "--help"], "rig heads move --port"),
+                         (["sim-bus", "--help"], "hwerr=ID:NAME@N")):
+        with pytest.raises(SystemExit) as exc:
+            main(args)
+        assert exc.value.code == 0 and needle in capsys.readouterr().out

@@ -101,18 +101,19 @@ def test_goal_reached_after_plausible_time_with_moving_flag(port, server):
     v = 66 * 0.229 * 360 / 60
     a = 28 * 214.577 * 360 / 3600
     expected_s = 90.0 / v + v / a            # trapezoid (90 deg > v^2/a)
-    t0 = clock()
+    t_lo = clock()                           # the profile starts between t_lo and t_hi
     assert ph.write4ByteTxRx(p, 3, GOAL, 2048 + 1024) == (sdk.COMM_SUCCESS, 0)
+    t_hi = clock()
     samples = []                             # (sim time before, after, moving, position)
-    while clock() - t0 < expected_s + 2.0:
-        before = clock() - t0
+    while clock() - t_hi < expected_s + 2.0:
+        before = clock()
         moving, c1, _ = ph.read1ByteTxRx(p, 3, MOVING)
         pos, c2, _ = ph.read4ByteTxRx(p, 3, PRESENT)
         if c1 == c2 == sdk.COMM_SUCCESS:
-            samples.append((before, clock() - t0, moving, pos))
+            samples.append((before, clock(), moving, pos))
     arrived = [s for s in samples if not s[2] and s[3] == 3072]
-    early = [s for s in samples if s[1] < 0.98 * expected_s]
-    late = [s for s in samples if s[0] > 1.02 * expected_s + 0.05]
+    early = [s for s in samples if s[1] < t_lo + 0.98 * expected_s]
+    late = [s for s in samples if s[0] > t_hi + 1.02 * expected_s]
     assert early and late and arrived
     assert all(s[2] == 1 and s[3] < 3072 for s in early)      # moving flag seen, not there
     assert all(s[2] == 0 and s[3] == 3072 for s in late)      # there, and still, on time

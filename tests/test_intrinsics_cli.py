@@ -60,7 +60,8 @@ def test_intrinsics_json_output(chess_rec, tmp_path, capsys):
 @pytest.mark.parametrize("argv, code, message", [
     (["--camera", "right", "--target", "chessboard:9x6:1"], 2, "no camera 'right'"),
     (["--camera", "left", "--target", "chessboard:9x6"], 2, "COLSxROWS:SQUARE_M"),
-    (["--camera", "left", "--target", "chessboard:10x7:1"], 1, "found in 0 of 13 frames"),
+    (["--camera", "left", "--target", "charuco:5x7:0.04:0.03:DICT_5X5_100"], 1,
+     "found in 0 of 13 frames"),
 ])
 def test_intrinsics_errors(chess_rec, tmp_path, capsys, argv, code, message):
     assert main(["intrinsics", str(chess_rec), *argv, "--out", str(tmp_path / "x.json"),
@@ -111,3 +112,21 @@ def test_pattern_command_rejects_bad_sizes(tmp_path, capsys):
     assert main(["pattern", "--out", str(tmp_path / "p"), "--width-px", "0", "--height-px",
                  "600", "--pixel-pitch-mm", "0.2"]) == 2
     assert "--width-px" in capsys.readouterr().err
+
+
+def test_live_mode_on_a_replayed_camera(chess_rec, tmp_path, capsys):
+    out = tmp_path / "live.json"
+    code = main(["intrinsics", f"replay://{chess_rec}#left", "--live", "--camera", "left",
+                 "--target", "chessboard:9x6:1", "--out", str(out), "--focal-std", "0.01",
+                 "--centre-std-px", "2"])
+    assert code == 0
+    err = capsys.readouterr().err
+    assert "coverage" in err and "views 3" in err
+    # 13 frames of a board held near the centre do not cover 70 % of the image: the command
+    # says so and still writes its best estimate.
+    assert "warning: stopped after 13 frames" in err and "coverage" in err.splitlines()[-1]
+    intr = read_intrinsics(out)
+    assert intr.K[0, 0] == pytest.approx(536.5, rel=0.02)
+    assert main(["intrinsics", f"replay://{chess_rec}#left", "--live", "--display", "--camera",
+                 "left", "--target", "chessboard:9x6:1", "--out", str(out)]) == 2
+    assert "--display shows the LCD pattern" in capsys.readouterr().err

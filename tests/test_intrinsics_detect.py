@@ -157,8 +157,9 @@ def test_refinement_recovers_perturbed_points(detector):
     inside = ((truth > 12) & (truth < np.array(IMAGE_SIZE) - 13)).all(1)
     g, truth = g[inside], truth[inside]
     eps = 1e-3
-    J = np.stack([(_truth(H, g + [eps, 0]) - _truth(H, g - [eps, 0])) / (2 * eps),
-                  (_truth(H, g + [0, eps]) - _truth(H, g - [0, eps])) / (2 * eps)], axis=-1)
+    ex, ey = np.array([eps, 0.0]), np.array([0.0, eps])
+    J = np.stack([(_truth(H, g + ex) - _truth(H, g - ex)) / (2 * eps),
+                  (_truth(H, g + ey) - _truth(H, g - ey)) / (2 * eps)], axis=-1)
     init = truth + rng.normal(0, 0.7, truth.shape)
     r = refine_points(img, detector.pyramid, g, init, J * rng.uniform(0.9, 1.1, J.shape))
     assert r.ok.mean() > 0.9

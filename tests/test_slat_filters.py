@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import run_rig
 from slat_helpers import small_tower
+
 from track.batch import batch_map
 from track.gauge import errors
 from track.scenario import read_scenario, write_scenario

@@ -96,7 +96,7 @@ def test_screen_shows_its_image_with_bezel_and_a_dark_back(world: World) -> None
 
 
 def test_scene_frames_are_feature_rich_and_repeatable(world: World) -> None:
-    world.set_time(0.0)
+    world = World(world.scene)      # fresh frame counters: noise is seeded per frame
     a = world.render("cam0")
     sift = cv2.SIFT_create()
     kps = sift.detect(cv2.cvtColor(a, cv2.COLOR_BGR2GRAY))

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import csc_matrix, eye as speye, lil_matrix
+from scipy.sparse import csc_matrix, lil_matrix
+from scipy.sparse import eye as speye
 from scipy.sparse.linalg import splu
 
 from drivers.errors import SolverError
@@ -49,13 +50,13 @@ def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_nfev: int = 60)
     sv, sp = sc.velocity_noise_std, sc.pixel_noise_std
     res = None
     for _ in range(3):
-        rows = np.flatnonzero(used & np.isin(sc.cam, cams + [gauge]))
+        rows = np.flatnonzero(used & np.isin(sc.cam, [*cams, gauge]))
         fun, sparsity = _problem(sc, models, rows, t0, T, col, gauge, nc, sv, sp)
         res = least_squares(fun, x0, jac_sparsity=sparsity, method="trf", x_scale="jac",
                             tr_solver="lsmr", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
         x0 = res.x
         # re-gate every row in range on its residual at the optimum
-        cand = np.flatnonzero((sc.t >= t0) & (sc.t <= t1) & np.isin(sc.cam, cams + [gauge]))
+        cand = np.flatnonzero((sc.t >= t0) & (sc.t <= t1) & np.isin(sc.cam, [*cams, gauge]))
         r = _obs_residuals(sc, models, cand, res.x, t0, T, col, gauge) * sp
         keep = np.zeros_like(used)
         keep[cand] = np.sum(r ** 2, axis=1) / sp ** 2 <= gate_d2

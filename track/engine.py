@@ -91,7 +91,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     # the gauge: the first row whose ray meets the object plane
     gauge, start = -1, N
     for r in range(N):
-        ab, ok = models[cam[r]].ground_offset(uv[r][None])
+        _, ok = models[cam[r]].ground_offset(uv[r][None])
         if ok[0]:
             gauge, start = int(cam[r]), r
             break

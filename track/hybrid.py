@@ -138,8 +138,9 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa):
     g = cov[r_idx, p] / var_phi                                  # regression on phi
     mu_r = mean[r_idx][None] + np.outer(phis - mean[p], g)       # (J, n-1) = E[r | phi_j]
     S_c = cov[np.ix_(r_idx, r_idx)] - np.outer(g, cov[p, r_idx])  # Var[r | phi], all j
+    J = phis.size
     Z, w = sigma_points(np.zeros(n - 1), S_c, kappa)             # offsets (m, n-1)
-    J, m = phis.size, Z.shape[0]
+    m = Z.shape[0]
     pts = np.empty((J, m, n))
     pts[:, :, r_idx] = mu_r[:, None, :] + Z[None]
     pts[:, :, p] = phis[:, None]

@@ -1,9 +1,11 @@
 """The junction tree of camera cliques for the Boyen-Koller filter (paper section 6, Fig. 5a).
 
 Cliques are sets of cameras; the object state M belongs to every clique and every separator
-implicitly. Cameras are grouped by *coarse topology*, here co-observation: two cameras are
-neighbours when they see the object within ``window`` steps of each other (the paper's
-footnote 5: gross topology, not the precise poses). A maximum spanning tree of that graph,
+implicitly. Cameras are grouped by *coarse topology* (the paper's footnote 5: gross topology,
+not the precise poses). The default ("chain") is the order in which the marker first reaches
+the cameras, with a window of K consecutive cameras per clique: a path-shaped junction tree.
+The alternative ("tree") uses co-observation: two cameras are neighbours when they see the
+object within ``window`` steps of each other. A maximum spanning tree of that graph,
 rooted at the first camera to see the object, gives each camera a parent; the clique of camera
 i is i with its K-1 nearest ancestors, and clique(i) is joined to clique(parent(i)). A camera
 then appears exactly in the cliques of itself and of its descendants within K-1 generations,
@@ -102,18 +104,33 @@ def coobservation(t: np.ndarray, cam: np.ndarray, n_cams: int, window: int = 3) 
 
 def build_junction_tree(t: np.ndarray, cam: np.ndarray, n_cams: int, clique_size: int,
                         root: int | None = None, exclude: tuple[int, ...] = (),
-                        window: int = 3) -> JunctionTree:
-    """Cliques of ``clique_size`` cameras from the co-observation topology of the rows (t, cam).
+                        window: int = 3, strategy: str = "chain") -> JunctionTree:
+    """Cliques of ``clique_size`` cameras from the coarse topology of the rows (t, cam).
 
-    ``root``: the camera the tree hangs from (default: the first observed); ``exclude``: cameras
-    that carry no state (the gauge camera) and are left out of every clique after the tree is
-    built. Cameras never observed are in no clique.
+    ``strategy``: ``"chain"`` (default) orders the cameras as the marker first reaches them
+    (the walk's own topology) and slides a window of K cameras along that order, so cameras the
+    marker passes one after the other share cliques; ``"tree"`` hangs the cameras from a
+    maximum spanning tree of co-observation counts and gives each camera its K-1 nearest
+    ancestors. ``root``: the camera the tree hangs from (default: the first observed);
+    ``exclude``: cameras that carry no state (the gauge camera), left out of every clique.
+    Cameras never observed are in no clique.
     """
     if clique_size < 1:
         raise ValueError("clique size must be at least 1")
     seen = sorted(set(int(c) for c in cam))
     if not seen:
         return JunctionTree(((),), ())
+    if strategy == "chain":
+        first = {c: int(t[cam == c].min()) for c in seen}
+        order = [c for c in sorted(seen, key=lambda c: (first[c], c)) if c not in exclude]
+        if len(order) <= clique_size:
+            return JunctionTree((tuple(order),), ())
+        cl = tuple(tuple(order[i:i + clique_size]) for i in range(len(order) - clique_size + 1))
+        tree = JunctionTree(cl, tuple((i, i + 1) for i in range(len(cl) - 1)))
+        tree.check()
+        return tree
+    if strategy != "tree":
+        raise ValueError(f"strategy must be 'chain' or 'tree', got {strategy!r}")
     root = int(cam[np.argmin(t)]) if root is None else root
     W = coobservation(t, cam, n_cams, window)[np.ix_(seen, seen)]
     # keep the graph connected: a tiny weight for temporal proximity between every pair

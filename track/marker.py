@@ -53,7 +53,9 @@ def detect_marker(image: np.ndarray, spec: MarkerSpec = MarkerSpec()) -> np.ndar
         mask = (cv2.inRange(hsv, lo, np.array([179, 255, 255], np.uint8))
                 | cv2.inRange(hsv, np.array([0, spec.sat_min, spec.val_min], np.uint8),
                               np.array([spec.hue_hi, 255, 255], np.uint8)))
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    # a symmetric (3x3 cross) kernel: an even one would shift the blob by half a pixel
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cross)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return None

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["F", "OBJECT_DIM", "process_noise", "predict_gaussian"]
+__all__ = ["OBJECT_DIM", "F", "predict_gaussian", "process_noise"]
 
 OBJECT_DIM = 4
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from drivers.errors import FormatError
 
-__all__ = ["CameraModel", "MIN_DEPTH_M", "camera_model"]
+__all__ = ["MIN_DEPTH_M", "CameraModel", "camera_model"]
 
 # Points closer than this in front of the camera count as not visible (and make a sigma point
 # invalid): the projection is singular at depth 0.
@@ -44,7 +44,7 @@ class CameraModel:
 
     # ---------------------------------------------------------------- forward model
     def camera_coords(self, obj_xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        """Object in camera coordinates. obj_xy (..., 2), pose (..., 3) = (x, y, yaw) -> (..., 3)."""
+        """Object in camera coordinates: obj_xy (..., 2), pose (..., 3) (x, y, yaw) -> (..., 3)."""
         dx = obj_xy[..., 0] - pose[..., 0]
         dy = obj_xy[..., 1] - pose[..., 1]
         cy, sy = np.cos(pose[..., 2]), np.sin(pose[..., 2])
@@ -81,7 +81,7 @@ class CameraModel:
         return xd, yd
 
     def jacobian(self, obj_xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        """d pixel / d (obj_x, obj_y, x, y, yaw), analytic. Shapes (..., 2), (..., 3) -> (..., 2, 5)."""
+        """d pixel / d (obj_x, obj_y, x, y, yaw), analytic: (..., 2), (..., 3) -> (..., 2, 5)."""
         obj_xy = np.asarray(obj_xy, float)
         pose = np.asarray(pose, float)
         dx = obj_xy[..., 0] - pose[..., 0]

@@ -15,8 +15,13 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "ROP_DIM", "init_block", "rop_to_absolute", "rop_jacobian", "to_absolute_gaussian",
-    "uniform_phi_var", "wrap",
+    "ROP_DIM",
+    "init_block",
+    "rop_jacobian",
+    "rop_to_absolute",
+    "to_absolute_gaussian",
+    "uniform_phi_var",
+    "wrap",
 ]
 
 ROP_DIM = 5

@@ -113,7 +113,6 @@ def _read_observations(path: Path, names: list[str]):
                 continue
             if len(row) != 4:
                 raise FormatError(f"expected 4 columns, got {len(row)}", file=str(path), line=line)
-            at = Where(str(path), line=line)
             try:
                 ti, ui, vi = int(row[0]), float(row[2]), float(row[3])
             except ValueError:

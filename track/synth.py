@@ -21,7 +21,7 @@ import numpy as np
 from track.observation import camera_model
 from track.scenario import Scenario, ScenarioCamera
 
-__all__ = ["LAYOUTS", "generate", "corridor", "grid", "mixed_room", "random_room", "tower"]
+__all__ = ["LAYOUTS", "corridor", "generate", "grid", "mixed_room", "random_room", "tower"]
 
 
 def _cam(f: float, size=(640, 480), dist=(0, 0, 0, 0, 0), height=2.4, tilt_deg=35.0):
@@ -108,7 +108,7 @@ def _observe(name: str, cams: dict[str, ScenarioCamera], poses: dict[str, np.nda
     # false detections: a wrong blob in a camera that does see the marker at some time
     if false_rate > 0 and rows:
         seen = sorted({r[1] for r in rows})
-        n_false = int(round(false_rate * len(rows)))
+        n_false = round(false_rate * len(rows))
         for k in rng.choice(len(rows), size=n_false // 2, replace=False):
             t, ci, _, _ = rows[k]
             w, h = cams[names[ci]].image_size
@@ -171,7 +171,7 @@ def corridor(seed: int = 0, pixel_noise_std: float = 3.0, laps: int = 2) -> tupl
 def grid(seed: int = 0, rows: int = 5, cols: int = 10, spacing_m: float = 2.0,
          pixel_noise_std: float = 3.0, laps: int = 2) -> tuple[Scenario, dict]:
     """rows x cols overhead cameras (tilt 90 deg) on the ceiling (paper Fig. 4b); the object
-    sweeps the rows back and forth and closes the loop along the edge, ``laps`` times."""
+    circles the space (outer ring, inner ring, outer ring again) and crosses the middle once."""
     rng = np.random.default_rng(seed)
     cams, poses = {}, {}
     for r in range(rows):
@@ -181,18 +181,20 @@ def grid(seed: int = 0, rows: int = 5, cols: int = 10, spacing_m: float = 2.0,
             poses[name] = np.array([c * spacing_m + rng.uniform(-0.3, 0.3),
                                     r * spacing_m + rng.uniform(-0.3, 0.3),
                                     rng.uniform(-np.pi, np.pi)])
-    xmax = (cols - 1) * spacing_m
-    wps = []
-    for lap in range(laps):
-        for r in range(rows):
-            y = r * spacing_m + rng.uniform(-0.4, 0.4)
-            xs = (-0.5, xmax + 0.5) if (r + lap) % 2 == 0 else (xmax + 0.5, -0.5)
-            for x in np.linspace(xs[0], xs[1], 6):
-                wps.append((x, y + rng.uniform(-0.3, 0.3)))
-        # back to the first row along the edge column
-        x_edge = wps[-1][0]
-        for y in np.linspace((rows - 1) * spacing_m, 0, rows):
-            wps.append((x_edge + rng.uniform(-0.3, 0.3), y))
+    xmax, ymax = (cols - 1) * spacing_m, (rows - 1) * spacing_m
+
+    def loop(x0, x1, y0, y1):
+        return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+    # circle the space (paper Fig. 4b): the outer ring of cameras, an inner ring, the outer
+    # ring again (loop closure), then one pass along the middle row (its cameras see the
+    # marker once: rings)
+    wps = loop(0.0, xmax, 0.0, ymax) + loop(spacing_m, xmax - spacing_m, spacing_m,
+                                               ymax - spacing_m)
+    for _ in range(max(laps - 1, 1)):
+        wps += loop(0.0, xmax, 0.0, ymax)
+    wps += [(0.0, 0.0), (0.0, ymax / 2), (xmax, ymax / 2)]
+    wps = np.array(wps) + rng.uniform(-0.25, 0.25, (len(wps), 2))
     traj = _steer(np.array(wps), rng)
     return _observe("grid", cams, poses, traj, rng, pixel_noise_std=pixel_noise_std)
 

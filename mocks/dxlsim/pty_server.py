@@ -43,6 +43,7 @@ class PtyServer:
         self._dir = tempfile.mkdtemp(prefix="dxlsim-") if stable_path else None
         self._master = self._slave = -1
         self.slave_path = ""
+        self._line_free_at = 0.0
         self._open()
         self.path = os.path.join(self._dir, "ttyDXL0") if self._dir else self.slave_path
         if self._dir:
@@ -105,7 +106,8 @@ class PtyServer:
             baud = self.client_baud() or 1000000
             byte_s = self.sim.byte_time_s(baud)
             replies = self.sim.handle(data, self.client_baud())
-            t = t_rx + len(data) * byte_s
+            # the bytes were on the line one after the other, after whatever was there before
+            t = max(t_rx, self._line_free_at) + len(data) * byte_s
             for gap, pkt in replies:
                 t += gap + len(pkt) * byte_s
                 sleep_until(t)
@@ -113,6 +115,7 @@ class PtyServer:
                     os.write(self._master, pkt)
                 except OSError:
                     break
+            self._line_free_at = t
 
     def close(self) -> None:
         self._closing.set()

@@ -171,7 +171,8 @@ class SimServo:
         """(error, data) of a Read instruction."""
         if address + length > MEMORY_SIZE or length == 0:
             return ACCESS_ERROR, b""
-        self.update()
+        if address < 148 and address + length > 120:     # present values: from the motion
+            self.update()
         return 0, bytes(self.mem[address: address + length])
 
     def check_write(self, address: int, data: bytes) -> int:

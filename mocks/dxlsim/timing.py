@@ -15,6 +15,7 @@ import time
 __all__ = ["sleep_until"]
 
 _PR_SET_TIMERSLACK = 29
+_SPIN_S = 100e-6
 _local = threading.local()
 
 
@@ -32,6 +33,8 @@ def sleep_until(t: float) -> None:
         _tighten_timer_slack()
         _local.tight = True
     left = t - time.monotonic()
-    while left > 0:
+    while left > _SPIN_S:
         time.sleep(left)
         left = t - time.monotonic()
+    while time.monotonic() < t:     # a few bytes at 1 Mbps: a wake-up would cost more
+        pass

@@ -149,6 +149,17 @@ def undistort_pixels(
     K = np.asarray(K, float)
     d = check_dist(dist)
     uv = np.asarray(uv, float).reshape(-1, 2)
+    # In chunks: small temporaries stay in cache and avoid page-fault storms.
+    chunk = 1 << 16
+    if len(uv) > chunk:
+        parts = [_undistort(uv[i:i + chunk], K, d, tol_px, newton_steps)
+                 for i in range(0, len(uv), chunk)]
+        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
+    return _undistort(uv, K, d, tol_px, newton_steps)
+
+
+def _undistort(uv: np.ndarray, K: np.ndarray, d: np.ndarray, tol_px: float,
+               newton_steps: int) -> tuple[np.ndarray, np.ndarray]:
     # A few fixed iterations of OpenCV's own inverse get close; Newton on the exact forward
     # model then converges quadratically. Only the not-yet-converged points are iterated.
     crit = (cv2.TERM_CRITERIA_COUNT, 8, 0.0)

@@ -280,21 +280,20 @@ def bounding_sphere(p: object) -> tuple[np.ndarray, float]:
     raise TypeError(f"unknown primitive {type(p).__name__}")
 
 
-def _candidates(rays: Rays, centre_cam: np.ndarray, radius: float) -> slice | np.ndarray | None:
-    """Rays whose tile's cone may meet the sphere: a slice (all), an index array, or None."""
+def _tiles_hit(rays: Rays, centre_cam: np.ndarray, radius: float) -> np.ndarray:
+    """(T,) bool: tiles whose cone of rays may meet the sphere (conservative)."""
     dist = float(np.linalg.norm(centre_cam))
     if dist <= radius:
-        return slice(None)
+        return np.ones(len(rays.axis), bool)
     ang = np.arccos(np.clip(rays.axis @ centre_cam / dist, -1, 1))
-    hit = ang <= rays.half_angle + np.arcsin(radius / dist) + 1e-9
-    if hit.all():
-        return slice(None)
-    tiles = np.nonzero(hit)[0]
-    if tiles.size == 0:
-        return None
-    lo, hi = rays.starts[tiles], rays.starts[tiles + 1]
+    return ang <= rays.half_angle + np.arcsin(radius / dist) + 1e-9
+
+
+def _local_index(starts: np.ndarray, tiles: np.ndarray, r0: int) -> np.ndarray:
+    """Indices (relative to ray ``r0``) of all rays of the given tiles."""
+    lo, hi = starts[tiles] - r0, starts[tiles + 1] - r0
     lens = hi - lo
-    return np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
+    return np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
 
 
 # -- the ray caster --------------------------------------------------------------------------
@@ -326,36 +325,19 @@ def render_primitives(
     R = np.asarray(R_cam_world, float)
     t = np.asarray(t_cam_world, float).reshape(3)
     centre = -R.T @ t
-    # World directions as three contiguous component arrays: (N, 3) @ (3, 3) products are
-    # slow in numpy, scaled sums of contiguous vectors are fast.
-    dc = rays.d_soa
-    D = tuple(dc[0] * float(R[0, k]) + dc[1] * float(R[1, k]) + dc[2] * float(R[2, k])
-              for k in range(3))
-    n = len(D[0])
-    best = np.full(n, np.inf)
-    who = np.full(n, -1, np.int32)
-    for k, p in enumerate(prims):
-        c_w, rad = bounding_sphere(p)
-        idx = _candidates(rays, R @ c_w + t, rad)
-        if idx is None:
-            continue
-        tt = _hit(p, centre, _take(D, idx))
-        sub_best = best[idx]
-        closer = tt < sub_best
-        sub_best[closer] = tt[closer]
-        best[idx] = sub_best
-        sub_who = who[idx]
-        sub_who[closer] = k
-        who[idx] = sub_who
-    who[~rays.valid] = -1
-    bg = np.broadcast_to(np.asarray(background, np.float32), (3,))
+    hits = [_tiles_hit(rays, R @ c + t, r) for c, r in map(bounding_sphere, prims)]
+    n = len(rays.valid)
     colour = np.empty((n, 3), np.float32)
-    colour[:] = bg
-    for k in np.unique(who):
-        if k < 0:
-            continue
-        m = np.nonzero(who == k)[0]
-        colour[m] = _shade(prims[k], centre, _take(D, m), best[m], rays.omega[m])
+    colour[:] = np.broadcast_to(np.asarray(background, np.float32), (3,))
+    # Chunks of whole tiles keep the temporaries small (cache-friendly, no page-fault storms
+    # from huge allocations) and let each primitive skip the tiles it cannot touch.
+    ntiles = len(rays.axis)
+    per_chunk = max(1, _CHUNK_RAYS // max(1, n // ntiles))
+    for ta in range(0, ntiles, per_chunk):
+        tb = min(ntiles, ta + per_chunk)
+        r0, r1 = int(rays.starts[ta]), int(rays.starts[tb])
+        _cast_chunk(prims, [h[ta:tb] for h in hits], rays, ta, r0, r1, R, centre,
+                    colour[r0:r1])
     grid = np.empty_like(colour)
     grid[rays.order] = colour
     img = grid.reshape(h * s, w * s, 3)
@@ -364,6 +346,41 @@ def render_primitives(
     if channels == 1:
         img = img @ np.array([0.114, 0.587, 0.299], np.float32)   # BGR to luma, as cv2
     return _sense(img, sensor)
+
+
+_CHUNK_RAYS = 1 << 16
+
+
+def _cast_chunk(prims: list, hits: list[np.ndarray], rays: Rays, ta: int, r0: int, r1: int,
+                R: np.ndarray, centre: np.ndarray, out: np.ndarray) -> None:
+    # World directions as three contiguous component arrays: (N, 3) @ (3, 3) products are
+    # slow in numpy, scaled sums of contiguous vectors are fast.
+    dc = rays.d_soa[:, r0:r1]
+    D = tuple(dc[0] * float(R[0, k]) + dc[1] * float(R[1, k]) + dc[2] * float(R[2, k])
+              for k in range(3))
+    n = r1 - r0
+    best = np.full(n, np.inf)
+    who = np.full(n, -1, np.int32)
+    for k, (p, hit) in enumerate(zip(prims, hits)):
+        if not hit.any():
+            continue
+        idx = slice(None) if hit.all() else _local_index(rays.starts, np.nonzero(hit)[0] + ta, r0)
+        tt = _hit(p, centre, _take(D, idx))
+        if isinstance(idx, slice):
+            closer = tt < best
+            best[closer] = tt[closer]
+            who[closer] = k
+        else:
+            sub = best[idx]
+            closer = tt < sub
+            best[idx[closer]] = tt[closer]
+            who[idx[closer]] = k
+    who[~rays.valid[r0:r1]] = -1
+    omega = rays.omega[r0:r1]
+    for k in np.unique(who):
+        if k >= 0:
+            m = np.nonzero(who == k)[0]
+            out[m] = _shade(prims[k], centre, _take(D, m), best[m], omega[m])
 
 
 Dirs = tuple  # (x, y, z): three (N,) arrays of unit ray directions in the world

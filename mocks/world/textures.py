@@ -32,7 +32,8 @@ def fractal_noise(size_px: tuple[int, int], rng: np.random.Generator,
 
 def feature_texture(size_px: tuple[int, int], seed: int, *, colour: bool = True,
                     density: float = 1.0, base_bgr: tuple[int, int, int] = (150, 150, 150),
-                    min_feature_px: float = 3.0) -> np.ndarray:
+                    min_feature_px: float = 3.0, noise_amp: float = 35.0,
+                    detail_amp: float = 0.0) -> np.ndarray:
     """A texture full of features at every scale.
 
     Parameters
@@ -43,6 +44,8 @@ def feature_texture(size_px: tuple[int, int], seed: int, *, colour: bool = True,
     density : shapes per 1000 texels^2 of the smallest size, scaled down for larger shapes.
     base_bgr : mean colour of the background.
     min_feature_px : smallest shape size in texels.
+    noise_amp : contrast of the colour fractal-noise background (grey levels).
+    detail_amp : contrast of a fine grain laid over everything (grey levels).
 
     Returns
     -------
@@ -51,9 +54,10 @@ def feature_texture(size_px: tuple[int, int], seed: int, *, colour: bool = True,
     w, h = int(size_px[0]), int(size_px[1])
     rng = np.random.default_rng(seed)
     base = np.asarray(base_bgr, np.float32)
-    noise = fractal_noise((w, h), rng)[..., None] * 35.0
+    octaves = max(6, int(np.log2(max(w, h))) - 1)    # detail down to a few texels
+    noise = np.stack([fractal_noise((w, h), rng, octaves) for _ in range(3)], axis=2)
     tint = rng.uniform(-20, 20, 3).astype(np.float32)
-    img = np.clip(base + tint + noise, 0, 255).astype(np.uint8)
+    img = np.clip(base + tint + noise * noise_amp, 0, 255).astype(np.uint8)
     img = np.ascontiguousarray(img)
     max_size = max(8.0, min(w, h) / 6.0)
     area = w * h
@@ -64,6 +68,11 @@ def feature_texture(size_px: tuple[int, int], seed: int, *, colour: bool = True,
     sizes = np.sort(sizes[keep])[::-1]          # big first, small on top
     for s in sizes:
         _shape(img, rng, float(s), w, h)
+    if detail_amp > 0:
+        # Fine grain over everything: flat-filled shapes would all look alike to a descriptor.
+        grain = fractal_noise((w, h), rng, octaves)
+        grain -= cv2.GaussianBlur(grain, (0, 0), 8.0)
+        img = np.clip(img + grain[..., None] * (detail_amp * 3), 0, 255).astype(np.uint8)
     if not colour:
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     return img

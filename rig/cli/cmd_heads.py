@@ -10,7 +10,7 @@ from collections.abc import Iterator
 from drivers.dynamixel.bus import SCAN_BAUDS, DxlBus
 from drivers.dynamixel.head import PanTiltHead, move_heads
 from drivers.dynamixel.port import open_bus
-from drivers.errors import UsageError
+from drivers.errors import DeviceTimeout, UsageError
 from drivers.head_config import HeadConfig
 from rig.cli.common import add_command, emit, positive_float, positive_int
 
@@ -94,12 +94,29 @@ def _no_action(args: argparse.Namespace) -> int:
 
 
 @contextlib.contextmanager
-def _bus(port: str, baud: int | None) -> Iterator[DxlBus]:
+def _bus(port: str, baud: int | None, probe_id: int | None = None) -> Iterator[DxlBus]:
+    """The bus on ``port``. Without a baud rate anywhere (no --baud, none in the URL), the
+    servo ``probe_id`` is looked for at each scan rate, starting with the factory 57600."""
     bus = open_bus(port, baud)
     try:
+        if probe_id is not None and baud is None and "baud=" not in port:
+            _find_baud(bus, probe_id)
         yield bus
     finally:
         bus.close()
+
+
+def _find_baud(bus: DxlBus, sid: int) -> None:
+    for rate in dict.fromkeys((bus.baud, *SCAN_BAUDS)):
+        bus.set_baud(rate)
+        try:
+            bus.ping(sid)
+            return
+        except DeviceTimeout:
+            continue
+    bus.set_baud(SCAN_BAUDS[0])
+    raise DeviceTimeout(f"no answer at {', '.join(map(str, SCAN_BAUDS))} bps (check the "
+                        "power, the wiring, the id and --baud)", device=f"servo {sid}")
 
 
 def _heads(args: argparse.Namespace, *, need_one: bool = False) -> list[HeadConfig]:
@@ -168,7 +185,7 @@ def run_move(args: argparse.Namespace) -> int:
         changes["move_timeout_s"] = args.timeout
     if changes:
         config = HeadConfig(**{**config.__dict__, **changes})
-    with _bus(config.bus, args.baud) as bus:
+    with _bus(config.bus, args.baud, config.pan_id) as bus:
         head = PanTiltHead(bus, config)
         pan_t, tilt_t = head.goal_ticks(math.radians(args.pan), math.radians(args.tilt))
         ((pan, tilt),) = move_heads([(head, math.radians(args.pan), math.radians(args.tilt))])
@@ -183,7 +200,7 @@ def run_status(args: argparse.Namespace) -> int:
     configs = _heads(args)
     out = []
     for c in configs:
-        with _bus(c.bus, args.baud) as bus:
+        with _bus(c.bus, args.baud, c.pan_id) as bus:
             out.append(PanTiltHead(bus, c).status())
     lines = []
     for s in out:
@@ -202,7 +219,7 @@ def run_torque(args: argparse.Namespace) -> int:
     configs = _heads(args)
     on = args.state == "on"
     for c in configs:
-        with _bus(c.bus, args.baud) as bus:
+        with _bus(c.bus, args.baud, c.pan_id) as bus:
             PanTiltHead(bus, c).torque(on)
     emit(args, {"torque": on, "heads": [c.name for c in configs]},
          f"torque {args.state}: {', '.join(c.name for c in configs)}")

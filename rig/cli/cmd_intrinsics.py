@@ -19,6 +19,8 @@ EXAMPLE = """examples:
   rig intrinsics rec/ --camera cam0 --target pattern/pattern.json --out cam0.json
   rig intrinsics rec/ --camera cam0 --target chessboard:9x6:0.025 --out cam0.json \\
       --export-yaml cam0.yml --export-ros cam0_ros.yaml --plot cam0.png
+  rig intrinsics v4l2:///dev/video0 --live --display --camera cam0 \\
+      --target pattern/ --out cam0.json      # wave the screen until it says done
 
 targets:
   DIR/pattern.json                            the LCD pattern of 'rig pattern'
@@ -36,7 +38,8 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                     "and views removed. Writes the intrinsics JSON (design section 4) with\n"
                     "per-parameter standard deviations.",
     )
-    p.add_argument("rec", metavar="REC", help="recording folder (design section 4)")
+    p.add_argument("rec", metavar="REC",
+                   help="recording folder (design section 4), or with --live a camera URL")
     p.add_argument("--camera", required=True, metavar="NAME", help="camera in the recording")
     p.add_argument("--target", required=True, metavar="T", help="target (see below)")
     p.add_argument("--out", required=True, metavar="FILE", help="intrinsics JSON to write")
@@ -48,10 +51,22 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="use at most N views, chosen for image coverage (default 60)")
     p.add_argument("--k3", choices=("auto", "on", "off"), default="auto",
                    help="fit k3: auto = when cross-validation says it helps (default)")
+    g = p.add_argument_group("live mode")
+    g.add_argument("--live", action="store_true",
+                   help="REC is a camera URL: calibrate from live frames, report coverage and "
+                        "uncertainty, stop when fx, fy, cx, cy are known well enough")
+    g.add_argument("--display", action="store_true",
+                   help="serve the pattern page and drive its scale (pattern targets)")
+    g.add_argument("--lan", action="store_true", help="serve the page to the local network")
+    g.add_argument("--max-frames", type=positive_int, default=3000, metavar="N",
+                   help="give up after N frames (default 3000)")
+    g.add_argument("--focal-std", type=float, default=1e-3, metavar="REL",
+                   help="done when std(fx)/fx and std(fy)/fy are below REL (default 0.001)")
+    g.add_argument("--centre-std-px", type=float, default=0.5, metavar="PX",
+                   help="done when std(cx), std(cy) are below PX (default 0.5)")
 
 
-def run(args: argparse.Namespace) -> int:
-    target = parse_target(args.target)
+def _recorded_views(args: argparse.Namespace, target) -> tuple[list, tuple[int, int], int]:
     rec = Recording(args.rec)
     info = rec.camera(args.camera)
     frames = rec.frames(args.camera)
@@ -68,10 +83,63 @@ def run(args: argparse.Namespace) -> int:
         v = detect(img, fr.file)
         if v is not None:
             views.append(v)
+    return views, (info.width, info.height), len(frames)
+
+
+def _live_views(args: argparse.Namespace, target) -> tuple[list, tuple[int, int], int]:
+    import sys
+
+    from calibrate.intrinsics import LiveCalibration
+    from calibrate.pattern import read_pattern
+    from calibrate.pattern_features import PatternDetector
+    from calibrate.targets import PatternTarget
+    from drivers.registry import open_device
+    from rig.live_intrinsics import run_live
+
+    pattern_det = display = None
+    if isinstance(target, PatternTarget):
+        pattern = read_pattern(target.path)
+        pattern_det = PatternDetector(pattern)
+        if args.display:
+            from rig.display import DisplayServer
+
+            display = DisplayServer(pattern, lan=args.lan).start()
+            print(f"pattern page: {display.url()}", file=sys.stderr)
+    elif args.display:
+        raise UsageError("--display shows the LCD pattern: use a DIR/pattern.json target")
+    camera = open_device("cameras", args.rec)
+    try:
+        size = (camera.width, camera.height)
+        live = LiveCalibration(size, focal_rel_std=args.focal_std,
+                               centre_std_px=args.centre_std_px)
+
+        def report(st) -> None:
+            if not args.quiet:
+                print(f"views {st.views}, coverage {st.coverage:.0%}: {st.message}",
+                      file=sys.stderr)
+
+        res = run_live(camera, detector_for(target), live, max_frames=args.max_frames,
+                       display=display, pattern_detector=pattern_det, on_status=report)
+    finally:
+        camera.close()
+        if display is not None:
+            display.stop()
+    if not res.status.done:
+        print(f"warning: stopped after {res.frames} frames before the intrinsics were known "
+              f"well enough ({res.status.message})", file=sys.stderr)
+    return live.views, size, res.frames
+
+
+def run(args: argparse.Namespace) -> int:
+    target = parse_target(args.target)
+    if args.live:
+        views, size, n_frames = _live_views(args, target)
+    else:
+        views, size, n_frames = _recorded_views(args, target)
     if len(views) < 3:
-        raise CalibrationError(f"target {target.spec} found in {len(views)} of {len(frames)} "
+        raise CalibrationError(f"target {target.spec} found in {len(views)} of {n_frames} "
                                f"frames of {args.camera}; need at least 3")
-    size = (info.width, info.height)
+    n_detected = len(views)
     if len(views) > args.max_views:
         views = [views[i] for i in select_views(views, size, args.max_views)]
     k3 = {"auto": None, "on": True, "off": False}[args.k3]
@@ -79,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
     intr = Intrinsics(args.camera, size, res.K, res.dist, {
         "rms_px": res.rms_px, "views_used": res.views_used, "std": res.std,
         "target": target.spec, "points_used": res.points_used, "k3": res.k3,
-        "frames": len(frames), "frames_detected": len(views) if len(views) <= args.max_views
-        else None, "dropped_views": res.dropped_views, "dropped_points": res.dropped_points,
+        "frames": n_frames, "frames_detected": n_detected, "dropped_views": res.dropped_views,
+        "dropped_points": res.dropped_points,
         "per_view_rms_px": dict(zip(res.view_names, res.per_view_rms_px))})
     write_intrinsics(args.out, intr)
     if args.export_yaml:

@@ -34,8 +34,8 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     p.add_argument("--layout", metavar="FILE",
                    help="global model JSON (cliques, edges, holders) written by the runner; "
                         "default: computed from the scenario with --clique-size")
-    p.add_argument("--clique-size", type=int, default=2, metavar="K",
-                   help="cameras per BK clique when there is no --layout (default 2)")
+    p.add_argument("--clique-size", type=int, default=3, metavar="K",
+                   help="cameras per BK clique when there is no --layout (default 3)")
     p.add_argument("--endpoint", action="append", default=[], metavar="EP",
                    help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7451 (repeatable)")
     p.add_argument("--peers", action="append", default=[], metavar="EP",

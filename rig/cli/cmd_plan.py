@@ -29,6 +29,8 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="with --rig: extrinsics JSON (default: the state folder's)")
     p.add_argument("--picture", metavar="PNG",
                    help="also draw coverage before/after (top view) into this PNG")
+    p.add_argument("--rerun", metavar="RRD",
+                   help="also write a rerun recording of the grid before/after")
     p.add_argument("--seed", type=int, default=0, help="random seed of the search (default 0)")
     p.add_argument("--out", required=True, help="plan JSON to write")
     p.add_argument("--time-limit", type=positive_float, default=60.0, metavar="S",
@@ -53,14 +55,20 @@ def run(args: argparse.Namespace) -> int:
 
     def tick(done: int, total: int) -> None:
         next(bar, None)
+        if done == total:
+            next(bar, None)          # exhausts the iterator: the bar closes
 
-    plan = solve(instance, time_limit_s=args.time_limit, seed=args.seed, progress=tick)
     next(bar, None)
+    plan = solve(instance, time_limit_s=args.time_limit, seed=args.seed, progress=tick)
     write_plan(args.out, plan)
     if args.picture:
         from rig.viz_coverage import coverage_picture
 
         coverage_picture(instance, plan, args.picture)
+    if args.rerun:
+        from rig.viz_coverage import coverage_rerun
+
+        coverage_rerun(instance, plan, args.rerun)
     ub = plan["upper_bound"]
     bound = "proven optimal" if plan["optimal"] else (
         f"upper bound {ub:.4f}" if ub is not None else "no bound")

@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     for ci, f in progress(it, "marker", total=total):
         uv = detect_marker(rec.read_image(f), spec)
         if uv is not None:
-            rows.append((int(round((f.timestamp_ns - t0) / step_ns)), ci, uv))
+            rows.append((round((f.timestamp_ns - t0) / step_ns), ci, uv))
     rows.sort(key=lambda r: (r[0], r[1]))
     sc = Scenario(object_height=args.object_height, pixel_noise_std=args.pixel_noise,
                   velocity_noise_std=args.velocity_noise, cameras=cams,

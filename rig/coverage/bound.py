@@ -66,7 +66,7 @@ def lagrangian_bound(table: VisibilityTable, time_limit_s: float, lower: float =
     theta = 1.0
     stall = 0
     it = 0
-    AT = T.A.T.tocsr()
+    A = T.A
     while it < max_iter and time.monotonic() - t0 < time_limit_s:
         it += 1
         val, rows = dual_value(T, lam)
@@ -82,9 +82,9 @@ def lagrangian_bound(table: VisibilityTable, time_limit_s: float, lower: float =
                 val, rows = dual_value(T, lam)
         if best_val - lower <= tol:
             break
-        u = np.zeros(T.A.shape[0])
-        u[rows] = 1.0
-        g = AT @ u - M                                   # subgradient of L at lam
+        # subgradient of L at lam: how often the chosen poses see each class, minus M
+        hits = np.concatenate([A.indices[A.indptr[r]:A.indptr[r + 1]] for r in rows])
+        g = np.bincount(hits, minlength=W.size) - float(M)
         # only components that can move inside the box matter for the step
         g = np.where(((lam <= 0) & (g > 0)) | ((lam >= hi) & (g < 0)), 0.0, g)
         gg = float(g @ g)

@@ -22,18 +22,21 @@ from pathlib import Path
 
 import numpy as np
 
-from calibrate.extrinsics_file import Extrinsics, read_extrinsics
+from calibrate.extrinsics_file import CameraPose, Extrinsics, read_extrinsics
 from calibrate.intrinsics_file import Intrinsics, read_intrinsics, read_intrinsics_dir
 from drivers.errors import ConfigError, FormatError
 from rig.config import RigConfig, load_config
+from rig.coverage.head_ik import anchored_kinematics, joint_targets
 from rig.coverage.instance import CoverageCamera, CoverageInstance
 from rig.coverage.visibility import (
     fov_from_intrinsics,
+    pose_rotation,
     range_from_resolution,
     sample_angles,
 )
 
-__all__ = ["default_paths", "instance_from_config", "instance_from_rig", "joint_state"]
+__all__ = ["default_paths", "instance_from_config", "instance_from_rig", "joint_state",
+           "reachable_samples"]
 
 _DEFAULT_LIMIT_DEG = 45.0     # joints without configured limits: the paper's +-45 deg
 
@@ -65,6 +68,45 @@ def _limits(cfg: RigConfig, head: str | None, which: str, at_deg: float) -> tupl
     return -(hi - at_deg), -(lo - at_deg)
 
 
+def _joint_limits_rad(cfg: RigConfig, head: str) -> dict[str, tuple[float, float]]:
+    out = {}
+    for which in ("pan", "tilt"):
+        j = getattr(cfg.heads[head], which)
+        lo = j.min_deg if j.min_deg is not None else -_DEFAULT_LIMIT_DEG
+        hi = j.max_deg if j.max_deg is not None else _DEFAULT_LIMIT_DEG
+        out[which] = (np.deg2rad(lo), np.deg2rad(hi))
+    return out
+
+
+def reachable_samples(cfg: RigConfig, head: str, extrinsics: Extrinsics, pose: CameraPose,
+                      tol_deg: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """(pans_deg, tilts_deg): the paper-angle grid, every combination of which the head can
+    point at within its joint limits (checked on the grid's border through the kinematics;
+    the ranges shrink towards the current pose until it holds)."""
+    cov = cfg.coverage
+    pan_at, tilt_at = joint_state(extrinsics, head)
+    kin = anchored_kinematics(pose, np.deg2rad(pan_at), np.deg2rad(tilt_at))
+    limits = _joint_limits_rad(cfg, head)
+    pan_rng = _limits(cfg, head, "pan", pan_at)
+    tilt_rng = _limits(cfg, head, "tilt", tilt_at)
+    for shrink in (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0):
+        pans = sample_angles(pan_rng[0] * shrink, pan_rng[1] * shrink, cov.pan_samples)
+        tilts = sample_angles(tilt_rng[0] * shrink, tilt_rng[1] * shrink, cov.tilt_samples)
+        border = {(p, t) for p in pans for t in (tilts[0], tilts[-1])}
+        border |= {(p, t) for p in (pans[0], pans[-1]) for t in tilts}
+        worst = 0.0
+        for p, t in border:
+            R = pose_rotation(pose.R_cam_world, np.deg2rad(p), np.deg2rad(t))
+            _, _, err = joint_targets(kin, R, limits, (np.deg2rad(pan_at - p),
+                                                       np.deg2rad(tilt_at - t)))
+            worst = max(worst, np.rad2deg(err))
+            if worst > tol_deg:
+                break
+        if worst <= tol_deg:
+            return pans, tilts
+    return np.array([0.0]), np.array([0.0])
+
+
 def instance_from_config(cfg: RigConfig, intrinsics: dict[str, Intrinsics],
                          extrinsics: Extrinsics) -> CoverageInstance:
     """The coverage instance of rig ``cfg`` with its calibration."""
@@ -90,9 +132,7 @@ def instance_from_config(cfg: RigConfig, intrinsics: dict[str, Intrinsics],
         if cc.head is None:
             pans = tilts = np.array([0.0])      # a fixed camera has one pose
         else:
-            pan_at, tilt_at = joint_state(extrinsics, cc.head)
-            pans = sample_angles(*_limits(cfg, cc.head, "pan", pan_at), cov.pan_samples)
-            tilts = sample_angles(*_limits(cfg, cc.head, "tilt", tilt_at), cov.tilt_samples)
+            pans, tilts = reachable_samples(cfg, cc.head, extrinsics, pose)
         cams[name] = CoverageCamera(
             position=pose.centre_world, R0=pose.R_cam_world, hfov_rad=hfov, vfov_rad=vfov,
             range_m=range_m, pan_rad=np.deg2rad(pans), tilt_rad=np.deg2rad(tilts),

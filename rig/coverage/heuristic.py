@@ -29,6 +29,7 @@ from rig.coverage.visibility import VisibilityTable
 __all__ = ["PAIR_MAX_NNZ", "Search", "greedy", "local_search", "solve_heuristic"]
 
 PAIR_MAX_NNZ = 4_000_000
+ACCEPT_WORSE = 0.002      # threshold acceptance: up to 0.2 % worse at the start, 0 at the end
 
 
 @dataclass
@@ -43,6 +44,7 @@ class Search:
     def __post_init__(self) -> None:
         T = self.table
         self.blocks = [T.block(n) for n in range(T.n_cameras)]
+        self.compact = compact_blocks(T)
         self.choice = np.asarray(self.choice, dtype=np.int64).copy()
         self.cnt = T.counts_of(self.choice).astype(np.int64)
 
@@ -64,10 +66,11 @@ class Search:
     def gains(self, n: int) -> np.ndarray:
         """(K_n,) covered weight with camera n at each pose, minus what the others cover."""
         M = self.table.min_cameras
-        cnt = self.cnt.copy()
-        cnt[self.row(n, self.choice[n])] -= 1
-        v = np.where(cnt == M - 1, self.table.weights, 0.0)
-        return self.blocks[n] @ v
+        cols, B, Wc = self.compact[n]
+        cnt = self.cnt[cols]
+        k = self.choice[n]
+        cnt[B.indices[B.indptr[k]:B.indptr[k + 1]]] -= 1
+        return B @ np.where(cnt == M - 1, Wc, 0.0)
 
     def best_response(self, n: int, rng: np.random.Generator | None = None) -> bool:
         """Move camera n to its best pose; True if the value went up."""
@@ -104,6 +107,25 @@ class Search:
         self.set(a, int(ka))
         self.set(b, int(kb))
         return True
+
+
+def compact_blocks(table: VisibilityTable) -> list[tuple[np.ndarray, sp.csr_matrix, np.ndarray]]:
+    """Per camera (columns it can see, its block on those columns only, their weights).
+
+    Cached on the table: gains then touch only the classes a camera can see, not all of them.
+    """
+    cached = getattr(table, "_compact", None)
+    if cached is not None:
+        return cached
+    out = []
+    for n in range(table.n_cameras):
+        b = table.block(n)
+        cols = np.unique(b.indices)
+        local = np.searchsorted(cols, b.indices).astype(np.int32)
+        B = sp.csr_matrix((b.data, local, b.indptr), shape=(b.shape[0], cols.size))
+        out.append((cols, B, table.weights[cols]))
+    table._compact = out
+    return out
 
 
 def greedy(table: VisibilityTable, rng: np.random.Generator | None = None,
@@ -216,29 +238,49 @@ def solve_heuristic(table: VisibilityTable, time_limit_s: float, seed: int = 0,
         local_search(s, deadline, pairs=pairs, neighbours=neighbours)
         if s.value > best_val:
             best_choice, best_val = s.choice.copy(), s.value
-    stats = {"greedy_value": None, "restarts": 0, "accepted": 0}
+    stats = {"restarts": 0, "improved": 0, "after_local_search": best_val}
     s = Search(T, best_choice)
-    stats["after_local_search"] = best_val
+    cur_val = best_val
     N = T.n_cameras
+    n_tilt = [np.unique(T.tilt_deg[n]).size for n in range(N)]
+    span = max(deadline - time.monotonic(), 1e-9)
+    t_start = time.monotonic()
     while time.monotonic() < deadline:
         if stop_at is not None and best_val >= stop_at - 1e-9:
             break
         stats["restarts"] += 1
         saved = s.choice.copy()
         n = int(rng.integers(N))
-        group = [n]
-        if neighbours[n].size:
-            group.append(int(rng.choice(neighbours[n])))
-        for m in group:
-            s.set(m, int(rng.integers(T.n_poses(m))))
-        dirty = sorted({int(m) for g in group for m in (g, *neighbours[g])})
+        pool = [n, *map(int, neighbours[n])]
+        if rng.random() < 0.5:
+            # jump: a camera and a neighbour to random poses
+            group = [n] + ([int(rng.choice(neighbours[n]))] if neighbours[n].size else [])
+            for m in group:
+                s.set(m, int(rng.integers(T.n_poses(m))))
+        else:
+            # nudge: 1-3 cameras of a neighbourhood one pan or tilt step
+            group = list(rng.choice(pool, size=min(len(pool), int(rng.integers(1, 4))),
+                                    replace=False))
+            for m in map(int, group):
+                nt = n_tilt[m]
+                i, j = divmod(int(s.choice[m]), nt)
+                if rng.random() < 0.5:
+                    i = int(np.clip(i + rng.choice((-1, 1)), 0, T.n_poses(m) // nt - 1))
+                else:
+                    j = int(np.clip(j + rng.choice((-1, 1)), 0, nt - 1))
+                s.set(m, i * nt + j)
+        dirty = sorted({int(m) for g in group for m in (g, *neighbours[int(g)])})
         repair(s, dirty, neighbours, deadline, rng)
-        if s.value >= best_val - 1e-12:
-            if s.value > best_val + 1e-12:
-                # a new best: polish it with pair moves too
-                local_search(s, deadline, pairs=pairs, neighbours=neighbours)
-                stats["accepted"] += 1
+        # threshold acceptance: a slightly worse state may be kept (the threshold shrinks to
+        # zero by the deadline); the best state is kept apart
+        frac = (time.monotonic() - t_start) / span
+        tau = ACCEPT_WORSE * best_val * max(0.0, 1.0 - frac)
+        if s.value > best_val + 1e-12:
+            local_search(s, deadline, pairs=pairs, neighbours=neighbours)
             best_val, best_choice = s.value, s.choice.copy()
+            stats["improved"] += 1
+        if s.value >= cur_val - tau:
+            cur_val = s.value
         else:
             for m in range(N):
                 s.set(m, int(saved[m]))

@@ -242,7 +242,7 @@ def _handler(server: DisplayServer) -> type[BaseHTTPRequestHandler]:
         server_version = "rig-display"
         sys_version = ""
 
-        def log_message(self, format: str, *args: Any) -> None:  # noqa: A002
+        def log_message(self, format: str, *args: Any) -> None:
             pass  # the page polls ~10 times a second: no access log
 
         def _send(self, code: int, body: bytes, ctype: str = "text/plain") -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.config import RigConfig
-from rig.pipeline import stage_intrinsics
+from rig.pipeline import stage_extrinsics, stage_intrinsics, stage_plan, stage_slat
 from rig.pipeline.runner import Stage, run_stages
 from rig.pipeline.session import Session
 from rig.pipeline.state import StateDir
@@ -22,6 +22,12 @@ def stages() -> list[Stage]:
     """The pipeline, in order."""
     return [
         Stage("intrinsics", stage_intrinsics.run, inputs=stage_intrinsics.inputs),
+        Stage("extrinsics", stage_extrinsics.run, needs=("intrinsics",),
+              inputs=stage_extrinsics.inputs),
+        Stage("slat", stage_slat.run, needs=("intrinsics", "extrinsics"),
+              inputs=stage_slat.inputs),
+        Stage("plan", stage_plan.run, needs=("intrinsics", "extrinsics", "slat"),
+              inputs=stage_plan.inputs),
     ]
 
 
@@ -44,6 +50,5 @@ def run_rig(config: RigConfig, *, resume: bool, state_dir: Path | None = None,
             return run_rig(config, resume=resume, state_dir=state.root, options=options,
                            only=only, session=own)
     opts = {"config": config, "session": session, **(options or {})}
-    results = run_stages(todo, state, opts, resume=resume,
-                         on_stage=lambda n, s: log.info("stage %s: %s", n, s))
+    results = run_stages(todo, state, opts, resume=resume)
     return {"results": results, "seconds": time.monotonic() - t0, "state_dir": str(state.root)}

@@ -130,7 +130,10 @@ class Node:
         if msg["delta"] is not None:
             if msg["version"] > e.their_version:
                 e.their_version = msg["version"]
-                e.delta_in, e.prior_in = msg["delta"], msg["prior"]
+                e.delta_in = msg["delta"]
+                # a child stops sending its prior once we know all its blocks: keep the last
+                if msg["prior"] is not None:
+                    e.prior_in = msg["prior"]
                 self._dirty = True
             # A repeat means our acknowledgement was lost: send it again.
             e.acked_sent = min(e.acked_sent, msg["version"] - 1)
@@ -197,51 +200,72 @@ class Node:
         return list(self.tree.neighbours.get((k, self.name), ())) if self.tree else []
 
     def _aligned_prior(self, c: _Clique) -> Canonical:
-        parent = self.tree.parent.get((c.k, self.name)) if self.tree else None
-        if parent is None:
-            return c.prior
-        e = c.edges.get(parent)
-        if e is None or e.prior_in is None:
-            return c.prior
-        sep = self.tree.separator(self.layout, (c.k, self.name), parent)
-        return c.prior - c.prior.marginal(sep) + e.prior_in
+        """The clique's prior, made to agree with its neighbours over the separators.
 
-    def _belief(self, c: _Clique, exclude: Inst | None = None) -> Canonical:
-        b = self._aligned_prior(c) + c.evidence
+        From the parent: its separator marginal replaces ours (for the blocks it knows). From a
+        child: a camera block the child knows and we do not (its first observation reached the
+        child but not us before a step ended) is adopted with the child's conditional, so the
+        block is not lost up the tree.
+        """
+        me = (c.k, self.name)
+        a = c.prior
+        if self.tree is None:
+            return a
+        parent = self.tree.parent.get(me)
+        e = c.edges.get(parent) if parent is not None else None
+        if e is not None and e.prior_in is not None:
+            sep = [v for v in self.tree.separator(self.layout, me, parent)
+                   if v in e.prior_in]
+            a = a - a.marginal(sep) + e.prior_in.marginal(sep)
+        for j in self.neighbours(c.k):
+            e = c.edges.get(j)
+            if self.tree.parent.get(j) != me or e is None or e.prior_in is None:
+                continue
+            extra = [v for v in e.prior_in.names if v not in a]
+            if extra:
+                base = [v for v in e.prior_in.names if v in a]
+                a = a + e.prior_in.marginal(base + extra) - e.prior_in.marginal(base)
+        return a
+
+    def _belief(self, c: _Clique, exclude: Inst | None = None,
+                aligned: Canonical | None = None) -> Canonical:
+        a = aligned if aligned is not None else self._aligned_prior(c)
+        b = a + c.evidence
         for j in self.neighbours(c.k):
             e = c.edges.get(j)
             if j != exclude and e is not None and e.delta_in is not None:
-                b = b + e.delta_in
+                b = b + _proper_part(e.delta_in, a)
         return b
 
-    def _content(self, c: _Clique, j: Inst, aligned: Canonical | None = None,
-                 belief: Canonical | None = None) -> tuple[Canonical, Canonical | None]:
-        """(evidence message to j, aligned separator prior if we are j's parent)."""
+    def _content(self, c: _Clique, j: Inst, aligned: Canonical | None = None
+                 ) -> tuple[Canonical, Canonical | None]:
+        """(evidence message to j, our separator prior for j's alignment or None)."""
         me = (c.k, self.name)
         sep = self.tree.separator(self.layout, me, j)
-        a_sep = (aligned or self._aligned_prior(c)).marginal(sep)
-        if belief is None:
-            rest = self._belief(c, exclude=j)
-        else:
-            # the full belief minus what j sent: the same sum, one subtraction instead of many
-            e = c.edges.get(j)
-            rest = belief - e.delta_in if e is not None and e.delta_in is not None else belief
+        a = aligned if aligned is not None else self._aligned_prior(c)
+        a_sep = a.marginal(sep)
+        # the sum without j's message (not the full belief minus it: rounding would then make
+        # the message to j depend on j's own message, and the two would ping-pong)
+        rest = self._belief(c, exclude=j, aligned=a)
         delta = rest.marginal(sep) - a_sep
-        is_parent = self.tree.parent.get(j) == me
-        return delta, (a_sep if is_parent else None)
+        if self.tree.parent.get(j) == me:
+            return delta, a_sep                     # j is our child: align it
+        # j is our parent: send our prior only while it may lack one of our blocks
+        e = c.edges.get(j)
+        pi = e.prior_in if e is not None else None
+        if pi is None or any(v not in pi for v in a_sep.names):
+            return delta, a_sep
+        return delta, None
 
     def _exchange(self) -> None:
         remote = [(c, j) for c in self.cliques.values() for j in self.neighbours(c.k)
                   if j[1] != self.name]
         if self._dirty:
             self._settle_local()
-            cache = {}
-            for c in self.cliques.values():
-                a = self._aligned_prior(c)
-                cache[c.k] = (a, self._belief(c))
+            aligned = {c.k: self._aligned_prior(c) for c in self.cliques.values()}
             for c, j in remote:
                 e = c.edges.setdefault(j, _Edge())
-                content = self._content(c, j, *cache[c.k])
+                content = self._content(c, j, aligned[c.k])
                 if e.content is None or not (_same(e.content[0], content[0])
                                              and _same(e.content[1], content[1])):
                     e.version += 1
@@ -304,6 +328,24 @@ class Node:
                 "object_xy": None if xy is None else [float(v) for v in xy],
                 "cameras": cams, "sent": self.counters["sent"],
                 "sent_bytes": self.counters["sent_bytes"], "dropped_bad": self.dropped_bad}
+
+
+def _proper_part(delta: Canonical, prior: Canonical) -> Canonical:
+    """``delta`` without the blocks it would introduce improperly.
+
+    Evidence about a camera block the receiver has no prior for (a hybrid observation, rank 2)
+    would leave that block improper; the flat prior integrates it out instead. A block that
+    arrives with full information (a first observation) is kept.
+    """
+    new = [v for v in delta.names if v not in prior]
+    if not new:
+        return delta
+    idx = delta.index(new)
+    lam = delta.lam[np.ix_(idx, idx)]
+    w = np.linalg.eigvalsh(0.5 * (lam + lam.T)) if lam.size else np.ones(1)
+    if w.min() > 1e-9 * max(w.max(), 1e-300):
+        return delta
+    return delta.marginal([v for v in delta.names if v in prior])
 
 
 def _same(a: Canonical | None, b: Canonical | None) -> bool:

@@ -63,7 +63,7 @@ def simulate(layout: Layout, model: FilterModel, observations: dict[str, dict[in
         nodes[name] = Node(name, layout, model, ft, observations.get(name, {}), incarnation=inc)
 
     for i, step in enumerate(steps):
-        for name in cams:
+        for name in layout.nodes:
             up = plan.alive(name, step)
             if name in nodes and not up:
                 t = transports.pop(name)

@@ -115,7 +115,10 @@ class SlatModel:
             return {"x": 0.0, "y": 0.0, "yaw": 0.0, "cov": np.zeros((3, 3)).tolist()}
         if camera not in belief:
             return None
-        m5, P5 = belief.block_moments([camera])
+        try:
+            m5, P5 = belief.block_moments([camera])
+        except np.linalg.LinAlgError:
+            return None
         m, P = to_absolute_gaussian(m5, P5)
         return {"x": float(m[0]), "y": float(m[1]), "yaw": float(wrap(m[2])),
                 "cov": P.tolist()}
@@ -123,7 +126,10 @@ class SlatModel:
     def object_xy(self, belief: Canonical) -> np.ndarray | None:
         if OBJECT not in belief:
             return None
-        return belief.block_moments([OBJECT])[0][:2]
+        try:
+            return belief.block_moments([OBJECT])[0][:2]
+        except np.linalg.LinAlgError:
+            return None
 
     # ---- factors ----------------------------------------------------------------------------
     def _pos_moments(self, local: Canonical, blocks: list[str]) -> tuple[np.ndarray, ...]:

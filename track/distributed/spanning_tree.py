@@ -65,7 +65,8 @@ class Layout:
 
 
 def make_layout(cameras: list[str], cliques: list[list[str]], edges: list[tuple[int, int]],
-                *, owners: list[str] | None = None, redundancy: int = 1) -> Layout:
+                *, owners: list[str] | None = None, redundancy: int = 1,
+                stateless: tuple[str, ...] = (), partial: bool = False) -> Layout:
     """Assign clique copies to cameras.
 
     Parameters
@@ -74,15 +75,17 @@ def make_layout(cameras: list[str], cliques: list[list[str]], edges: list[tuple[
     cliques : camera names per external clique.
     edges : the external junction tree (clique index pairs).
     owners : the camera holding the primary copy of each clique (e.g. the BK tree's "clique of
-        camera i"); default: spread over the member cameras. Without owners every camera must
-        be in a clique; with them, a camera that is neither owner nor member holds nothing.
+        camera i"); default: spread over the member cameras.
     redundancy : copies of each clique (when it has that many member cameras).
+    stateless : cameras in no clique that still observe (the gauge: its pose is fixed, its
+        pixels condition M); each holds a copy of clique 0.
+    partial : allow cameras that are in no clique (never observed): they hold nothing.
     """
     cameras = list(cameras)
     rank = {c: i for i, c in enumerate(cameras)}
-    covered = {c for cl in cliques for c in cl} | set(owners or ())
+    covered = {c for cl in cliques for c in cl} | set(owners or ()) | set(stateless)
     missing = [c for c in cameras if c not in covered]
-    if missing and owners is None:
+    if missing and not partial:
         raise ValueError(f"cameras in no clique: {missing}")
     n = len(cliques)
     if owners is not None and (len(owners) != n or not set(owners) <= set(cameras)):
@@ -101,7 +104,8 @@ def make_layout(cameras: list[str], cliques: list[list[str]], edges: list[tuple[
     # Every camera holds a clique with its own pose: a replica of its least-held clique.
     for c in cameras:
         if load[c] == 0 and c not in missing:
-            k = min((k for k in range(n) if c in cliques[k]), key=lambda k: (len(hosts[k]), k))
+            mine = [k for k in range(n) if c in cliques[k]] or [0]
+            k = min(mine, key=lambda k: (len(hosts[k]), k))
             hosts[k].append(c)
             load[c] += 1
     for _ in range(redundancy - 1):

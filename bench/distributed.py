@@ -1,0 +1,304 @@
+"""Distributed SLAT benchmark (issue 9) on the paper's tower layout (8 side + 4 overhead cameras).
+
+    .venv/bin/python bench/distributed.py [--out docs/benchmarks] [--quick] [--skip-zenoh]
+
+Measures, with the same BK cliques as the centralised filter (``track.slat.run_bk``):
+
+1. 30 % loss, 20 epochs per step: every camera's distance to the centralised BK result, in one
+   process (in-memory transport) and with one OS process per camera over Zenoh on loopback;
+2. the paper's Fig. 6b: camera position RMS against the truth versus epochs per step, at 0, 10,
+   30 and 50 % loss (and the centralised BK line);
+3. a node killed mid-run: the survivors keep estimating (who reports, their errors);
+4. a partition healed: the largest disagreement between clique copies per step;
+5. messages and bytes per time step per node.
+
+Writes OUT/distributed.md (numbers and the command), OUT/distributed_fig6b.png,
+OUT/distributed_partition.png and OUT/distributed_results.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from drivers.files import write_bytes, write_json, write_text
+from rig.distributed import run_distributed, slat_layout
+from track import synth
+from track.distributed.faults import Crash, FaultPlan, Partition
+from track.distributed.simulate import simulate
+from track.distributed.slat_model import SlatModel
+from track.gauge import errors
+from track.rop import wrap
+from track.slat import run_bk
+
+K = 3
+
+
+def _poses(doc) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    return {n: (np.array([c["x"], c["y"], c["yaw"]]), np.asarray(c["cov"]))
+            for n, c in doc["cameras"].items()}
+
+
+def _vs_central(doc, central) -> dict[str, tuple[float, float]]:
+    """camera -> (position distance m, |yaw difference| rad) to the centralised BK result."""
+    out = {}
+    for n, (m, _) in central.poses.items():
+        c = doc["cameras"].get(n)
+        if c is not None:
+            out[n] = (float(np.hypot(c["x"] - m[0], c["y"] - m[1])),
+                      float(abs(wrap(c["yaw"] - m[2]))))
+    return out
+
+
+def headline(sc, truth, central, epochs, loss, skip_zenoh):
+    rows = {}
+    for mode in ("inprocess",) if skip_zenoh else ("inprocess", "processes"):
+        t0 = time.perf_counter()
+        doc = run_distributed(sc, loss=loss, epochs=epochs, clique_size=K, mode=mode,
+                              progress=False, seed=0)
+        rows[mode] = {"seconds": time.perf_counter() - t0, "vs_central": _vs_central(doc, central),
+                      "truth": errors(_poses(doc), central.gauge, truth),
+                      "traffic": {k: doc["distributed"][k] for k in (
+                          "messages_per_step_per_node", "bytes_per_step_per_node", "per_node",
+                          "lost")}}
+    return rows
+
+
+def fig6b(sc, truth, central, losses, epochs_list):
+    layout = slat_layout(sc, K)
+    model = SlatModel(sc)
+    obs = model.observations(sc)
+    steps = range(model.first_step, sc.steps)
+    out = {}
+    for loss in losses:
+        for E in epochs_list:
+            res = simulate(layout, model, obs, steps, epochs=E, plan=FaultPlan(loss=loss, seed=1))
+            doc = {"cameras": {}}
+            for nd in res.nodes.values():
+                for n, c in nd.report(all_cameras=True)["cameras"].items():
+                    if n == nd.name or n not in doc["cameras"]:
+                        doc["cameras"][n] = c
+            e = errors(_poses(doc), central.gauge, truth)
+            vc = _vs_central(doc, central)
+            out[(loss, E)] = {"rms_m": e["rms_m"], "max_vs_central_m": max(
+                v[0] for v in vc.values()), "messages": float(res.messages.mean()),
+                "bytes": float(res.bytes.mean())}
+            print(f"  loss {loss:.0%} epochs {E:2d}: RMS {e['rms_m'] * 100:.2f} cm, "
+                  f"max vs central {out[(loss, E)]['max_vs_central_m'] * 100:.2f} cm",
+                  flush=True)
+    return out
+
+
+def killed(sc, truth, central, epochs, loss):
+    layout = slat_layout(sc, K)
+    model = SlatModel(sc)
+    steps = range(model.first_step, sc.steps)
+    mid = steps.start + len(steps) // 2
+    # the node holding the middle clique of the chain: its death cuts the tree in two
+    victim = layout.hosts[len(layout.cliques) // 2][0]
+    plan = FaultPlan(loss=loss, seed=2, crashes=[Crash(victim, at_step=mid)])
+    res = simulate(layout, model, model.observations(sc), steps, epochs=epochs, plan=plan)
+    reporting = [len(r) for r in res.reports]
+    doc = {"cameras": {n: nd.report()["cameras"][n] for n, nd in res.nodes.items()
+                       if n in nd.report()["cameras"]}}
+    moved = {n: float(np.ptp(np.asarray([r[n]["object_xy"] for r in res.reports[
+        mid - steps.start:] if n in r and r[n]["object_xy"] is not None]), axis=0).max())
+             for n in res.nodes}
+    return {"victim": victim, "at_step": mid, "nodes_before": reporting[0],
+            "nodes_after": reporting[-1], "survivors_vs_central": _vs_central(doc, central),
+            "survivors_truth": errors(_poses(doc), central.gauge, truth),
+            "object_track_span_after_m": moved, "final_disagreement": res.disagreement[-1]}
+
+
+def partition(sc, epochs, loss):
+    layout = slat_layout(sc, K)
+    model = SlatModel(sc)
+    steps = range(model.first_step, sc.steps)
+    nodes = layout.nodes
+    side = set(nodes[: len(nodes) // 2])
+    start = steps.start + len(steps) // 3
+    heal = start + len(steps) // 6
+    plan = FaultPlan(loss=loss, seed=3, partitions=[Partition.of([side], start, heal)])
+    res = simulate(layout, model, model.observations(sc), steps, epochs=epochs, plan=plan)
+    d = np.asarray(res.disagreement)
+    after = d[heal - steps.start:]
+    agree = np.flatnonzero(after < 1e-6)
+    return {"side": sorted(side), "start": start, "heal": heal, "steps": list(steps),
+            "disagreement": d.tolist(), "max_during": float(d[start - steps.start:
+                                                             heal - steps.start].max()),
+            "steps_to_agree": int(agree[0]) + 1 if agree.size else None,
+            "max_after_agree": float(after[agree[0]:].max()) if agree.size else None}
+
+
+def _first_steps(sc, truth, n):
+    if n is None:
+        return sc, truth
+    keep = sc.t < n
+    return replace(sc, t=sc.t[keep], cam=sc.cam[keep], uv=sc.uv[keep]), truth
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="docs/benchmarks")
+    ap.add_argument("--quick", action="store_true", help="one lap, fewer sweep points")
+    ap.add_argument("--skip-zenoh", action="store_true", help="no multi-process run")
+    ap.add_argument("--steps", type=int, default=None, help="keep only the first N steps "
+                    "(a smoke test of this script)")
+    args = ap.parse_args()
+    out = Path(args.out)
+    laps = 1 if args.quick else 2
+    sc, truth = _first_steps(*synth.tower(seed=0, laps=laps), args.steps)
+    sweep_sc, sweep_truth = _first_steps(*synth.tower(seed=0, laps=1), args.steps)
+    epochs_list = [1, 2, 4, 8, 20] if args.quick else [1, 2, 4, 6, 8, 12, 16, 20]
+    t0 = time.perf_counter()
+    central = run_bk(sc, clique_size=K)
+    central_s = time.perf_counter() - t0
+    e_central = errors(central.poses, central.gauge, truth)
+    print(f"tower: {len(sc.cameras)} cameras, {sc.steps} steps, {sc.t.size} observations; "
+          f"centralised BK (K={K}) {central_s:.1f} s, RMS {e_central['rms_m'] * 100:.2f} cm",
+          flush=True)
+    print("1. 30 % loss, 20 epochs", flush=True)
+    head = headline(sc, truth, central, 20, 0.3, args.skip_zenoh)
+    for mode, r in head.items():
+        print(f"  {mode}: max vs central {max(v[0] for v in r['vs_central'].values()) * 100:.2f}"
+              f" cm in {r['seconds']:.0f} s", flush=True)
+    print("1b. no loss, 20 epochs (traffic baseline)", flush=True)
+    base = run_distributed(sc, loss=0.0, epochs=20, clique_size=K, mode="inprocess",
+                           progress=False)
+    print("2. Fig. 6b sweep (tower, one lap)", flush=True)
+    central_sweep = run_bk(sweep_sc, clique_size=K)
+    e_sweep = errors(central_sweep.poses, central_sweep.gauge, sweep_truth)
+    sweep = fig6b(sweep_sc, sweep_truth, central_sweep, [0.0, 0.1, 0.3, 0.5], epochs_list)
+    print("3. node killed mid-run", flush=True)
+    kill = killed(sc, truth, central, 20, 0.3)
+    print("4. partition and heal", flush=True)
+    part = partition(sc, 20, 0.3)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for loss in (0.0, 0.1, 0.3, 0.5):
+        ax.plot(epochs_list, [sweep[(loss, E)]["rms_m"] * 100 for E in epochs_list], "o-",
+                label=f"{loss:.0%} loss")
+    ax.axhline(e_sweep["rms_m"] * 100, color="k", ls="--", label="centralised BK")
+    ax.set_xlabel("epochs per time step")
+    ax.set_ylabel("RMS camera position error (cm)")
+    ax.set_yscale("log")
+    ax.set_title(f"tower, K={K} (cf. paper Fig. 6b)")
+    ax.legend()
+    write_bytes(out / "distributed_fig6b.png", _png(fig))
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.semilogy(part["steps"], np.maximum(part["disagreement"], 1e-16))
+    ax.axvspan(part["start"], part["heal"], color="orange", alpha=0.3, label="partitioned")
+    ax.set_xlabel("time step")
+    ax.set_ylabel("max disagreement between copies")
+    ax.legend()
+    write_bytes(out / "distributed_partition.png", _png(fig))
+    plt.close(fig)
+
+    write_json(out / "distributed_results.json", {
+        "central": {"seconds": central_s, **e_central}, "headline": head,
+        "sweep": {f"{k[0]}:{k[1]}": v for k, v in sweep.items()}, "sweep_central": e_sweep,
+        "killed": kill, "partition": part,
+        "no_loss_traffic": {k: base["distributed"][k] for k in (
+            "messages_per_step_per_node", "bytes_per_step_per_node")}})
+    write_text(out / "distributed.md", _markdown(sc, central_s, e_central, head, base, sweep,
+                                                 e_sweep, epochs_list, kill, part, args))
+    print(f"wrote {out / 'distributed.md'}")
+    return 0
+
+
+def _markdown(sc, central_s, e_central, head, base, sweep, e_sweep, epochs_list, kill, part,
+              args) -> str:
+    L = ["# Distributed SLAT benchmark", "",
+         f"Command: `.venv/bin/python bench/distributed.py{' --quick' if args.quick else ''}"
+         f"{' --skip-zenoh' if args.skip_zenoh else ''}"
+         f"{f' --steps {args.steps}' if args.steps else ''}` "
+         f"(tower layout, `track.synth.tower(seed=0)`: {len(sc.cameras)} cameras, {sc.steps} "
+         f"steps, {sc.t.size} observations; BK cliques of K={K} cameras, the centralised "
+         "filter's `junction_tree_for`). Measured on the shared 2-core machine while other "
+         "jobs ran: times are indicative only.", "",
+         f"Centralised BK (`run_bk`, K={K}): {central_s:.1f} s, camera RMS against the truth "
+         f"{e_central['rms_m'] * 100:.2f} cm.", "",
+         "## 1. 30 % loss, 20 epochs per step: distance to the centralised BK result", ""]
+    cams = sorted(next(iter(head.values()))["vs_central"])
+    L.append("| camera | " + " | ".join(f"{m}: position (mm) / yaw (mrad)" for m in head) + " |")
+    L.append("|---|" + "---|" * len(head))
+    for n in cams:
+        L.append(f"| {n} | " + " | ".join(
+            f"{r['vs_central'][n][0] * 1000:.2f} / {r['vs_central'][n][1] * 1000:.2f}"
+            if n in r["vs_central"] else "-" for r in head.values()) + " |")
+    for m, r in head.items():
+        mx = max(v[0] for v in r["vs_central"].values())
+        L.append("")
+        L.append(f"* {m}: largest distance {mx * 1000:.2f} mm "
+                 f"({'within' if mx < 0.01 else 'NOT within'} 1 cm); RMS against the truth "
+                 f"{r['truth']['rms_m'] * 100:.2f} cm; {r['seconds']:.0f} s wall; "
+                 f"{r['traffic']['lost']} messages lost.")
+    L += ["", "## 2. Error against epochs per step (paper Fig. 6b; tower, one lap)", "",
+          f"Camera position RMS against the truth (cm); centralised BK: "
+          f"{e_sweep['rms_m'] * 100:.2f} cm. In brackets: the largest distance of any camera "
+          "to the centralised BK result (cm).", "",
+          "| epochs | " + " | ".join(f"{lo:.0%} loss" for lo in (0.0, 0.1, 0.3, 0.5)) + " |",
+          "|---|---|---|---|---|"]
+    for E in epochs_list:
+        L.append(f"| {E} | " + " | ".join(
+            f"{sweep[(lo, E)]['rms_m'] * 100:.2f} ({sweep[(lo, E)]['max_vs_central_m'] * 100:.2f})"
+            for lo in (0.0, 0.1, 0.3, 0.5)) + " |")
+    L += ["", "![Fig. 6b](distributed_fig6b.png)", "",
+          "## 3. A node killed mid-run (30 % loss, 20 epochs)", "",
+          f"`{kill['victim']}` (holder of the middle clique) is SIGKILL-equivalent dropped at "
+          f"step {kill['at_step']}; nodes reporting: {kill['nodes_before']} before, "
+          f"{kill['nodes_after']} after. The survivors' tree is bridged around the dead clique "
+          f"and they keep estimating: every survivor's object track moves "
+          f"{min(kill['object_track_span_after_m'].values()):.1f} m or more after the kill; "
+          f"survivors' camera RMS against the truth "
+          f"{kill['survivors_truth']['rms_m'] * 100:.2f} cm; largest distance of a survivor to "
+          f"the centralised BK result (which saw every observation) "
+          f"{max(v[0] for v in kill['survivors_vs_central'].values()) * 100:.2f} cm; final "
+          f"disagreement between copies {kill['final_disagreement']:.1e}.", "",
+          "## 4. A partition healed (30 % loss, 20 epochs)", "",
+          f"Nodes {', '.join(part['side'])} are cut off from the rest from step {part['start']} "
+          f"to {part['heal']}. Largest disagreement between clique copies during the partition: "
+          f"{part['max_during']:.3f}; after the heal the copies agree again (< 1e-6) after "
+          f"{part['steps_to_agree']} step(s) and stay so (largest afterwards "
+          f"{part['max_after_agree']:.1e}).", "",
+          "![partition](distributed_partition.png)", "",
+          "## 5. Messages and bytes per time step per node", "",
+          "| run | messages / step / node | bytes / step / node |", "|---|---|---|",
+          f"| no loss, 20 epochs | {base['distributed']['messages_per_step_per_node']:.1f} | "
+          f"{base['distributed']['bytes_per_step_per_node']:.0f} |"]
+    for m, r in head.items():
+        L.append(f"| 30 % loss, 20 epochs ({m}) | "
+                 f"{r['traffic']['messages_per_step_per_node']:.1f} | "
+                 f"{r['traffic']['bytes_per_step_per_node']:.0f} |")
+    L += ["", "Per node (30 % loss, 20 epochs, in process):", "",
+          "| node | messages / step | bytes / step |", "|---|---|---|"]
+    for n, v in head["inprocess"]["traffic"]["per_node"].items():
+        L.append(f"| {n} | {v['messages_per_step']:.1f} | {v['bytes_per_step']:.0f} |")
+    L += ["", "Messages are JSON with base64 float64 arrays (a separator Gaussian over M and up "
+          "to K-1 camera blocks); an edge whose content did not change costs one "
+          "acknowledgement, then nothing.", ""]
+    return "\n".join(L)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
