@@ -89,8 +89,8 @@ def fig6b(sc, truth, central, losses, epochs_list):
             e = errors(_poses(doc), central.gauge, truth)
             vc = _vs_central(doc, central)
             out[(loss, E)] = {"rms_m": e["rms_m"], "max_vs_central_m": max(
-                v[0] for v in vc.values()), "messages": float(res.messages.mean()),
-                "bytes": float(res.bytes.mean())}
+                v[0] for v in vc.values()), "messages": float(res.messages[res.alive].mean()),
+                "bytes": float(res.bytes[res.alive].mean())}
             print(f"  loss {loss:.0%} epochs {E:2d}: RMS {e['rms_m'] * 100:.2f} cm, "
                   f"max vs central {out[(loss, E)]['max_vs_central_m'] * 100:.2f} cm",
                   flush=True)
@@ -265,8 +265,9 @@ def _markdown(sc, central_s, e_central, head, base, sweep, e_sweep, epochs_list,
             for lo in (0.0, 0.1, 0.3, 0.5)) + " |")
     L += ["", "![Fig. 6b](distributed_fig6b.png)", "",
           "## 3. A node killed mid-run (30 % loss, 20 epochs)", "",
-          f"`{kill['victim']}` (holder of the middle clique) is SIGKILL-equivalent dropped at "
-          f"step {kill['at_step']}; nodes reporting: {kill['nodes_before']} before, "
+          f"`{kill['victim']}` (holder of the middle clique) is killed at step "
+          f"{kill['at_step']} (its node object and inbox are dropped, as a SIGKILL would); "
+          f"nodes reporting: {kill['nodes_before']} before, "
           f"{kill['nodes_after']} after. The survivors' tree is bridged around the dead clique "
           f"and they keep estimating: every survivor's object track moves "
           f"{min(kill['object_track_span_after_m'].values()):.1f} m or more after the kill; "

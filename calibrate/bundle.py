@@ -243,7 +243,7 @@ def _schur_lm(rvecs, tvecs, points, cam, pt, xy_n, focal_px, layout: _Layout, lo
                 improved = True
                 break
             lam *= 8
-        if not improved or rel < 1e-10:
+        if not improved or rel < 1e-9:
             break
     return x, n_iter
 

@@ -147,6 +147,19 @@ def _pose(v: View, K: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndar
     return cv2.solvePnPRefineLM(obj, img, K, dist, rv, tv)
 
 
+def _select(res: list[np.ndarray], sigma: float, loosen: float, point_sigma: float,
+            view_factor: float) -> tuple[list[np.ndarray], np.ndarray]:
+    """Points within ``loosen * point_sigma`` sigmas, views within ``loosen * view_factor``
+    times the median view RMS (judged on their kept points: a few wild matches must not cost a
+    good view) and with enough points left."""
+    keeps = [np.linalg.norm(r, axis=1) <= loosen * point_sigma * sigma for r in res]
+    rms = np.array([np.sqrt((r[k] ** 2).sum(1).mean()) if k.sum() else np.inf
+                    for r, k in zip(res, keeps)])
+    good = ((rms <= loosen * view_factor * max(float(np.median(rms)), 1e-3))
+            & (np.array([k.sum() for k in keeps]) >= MIN_POINTS_PER_VIEW))
+    return keeps, good
+
+
 def _robust(views: list[View], s: dict[str, Any], image_size: tuple[int, int],
             point_sigma: float, view_factor: float, say: Any
             ) -> tuple[list[View], dict[str, Any], list[str], int]:
@@ -157,41 +170,41 @@ def _robust(views: list[View], s: dict[str, Any], image_size: tuple[int, int],
     back. Thresholds start loose and tighten, for the same reason.
     """
     used = {v.name: i for i, v in enumerate(views)}  # view -> index in the solve
-    keep_prev: list[np.ndarray] | None = None
+    # The data of the current solve: all points of all views at first.
+    cur_keeps = [np.ones(len(v.image_xy), bool) for v in views]
+    cur_good = np.ones(len(views), bool)
     keep_views = views
     for rnd in range(5):
-        loosen = (3.0, 1.5, 1.0, 1.0, 1.0)[rnd]
         res = []
         for v in views:
             j = used.get(v.name)
             rv, tv = (s["rvecs"][j], s["tvecs"][j]) if j is not None else _pose(v, s["K"],
                                                                                  s["dist"])
             res.append(_residuals(v, s["K"], s["dist"], rv, tv))
-        e = np.concatenate([np.linalg.norm(r, axis=1) for r, v in zip(res, views)
-                            if v.name in used])
+        e = np.concatenate([np.linalg.norm(r, axis=1)[k] for r, k, g
+                            in zip(res, cur_keeps, cur_good) if g])
         # Robust sigma of the residual norm (Rayleigh-distributed for Gaussian noise).
         sigma = max(float(np.median(e)) / np.sqrt(2 * np.log(2)), 1e-3)
-        keeps = [np.linalg.norm(r, axis=1) <= loosen * point_sigma * sigma for r in res]
-        # Views are judged on their kept points: a few wild matches must not cost a good view.
-        view_rms = np.array([np.sqrt((r[k] ** 2).sum(1).mean()) if k.sum() else np.inf
-                             for r, k in zip(res, keeps)])
-        good_view = (view_rms <= loosen * view_factor * max(float(np.median(view_rms)), 1e-3)) \
-            & (np.array([k.sum() for k in keeps]) >= MIN_POINTS_PER_VIEW)
-        if good_view.sum() < 3:
-            raise CalibrationError("fewer than 3 views left after dropping outliers")
-        if keep_prev is not None and rnd >= 2 and all(
-                np.array_equal(a, b) for a, b in zip(keeps, keep_prev)) and \
-                [v.name for v, g in zip(views, good_view) if g] == [v.name for v in keep_views]:
+
+        # Converged when the final (tight) thresholds select exactly the current solve's data.
+        tight_keeps, tight_good = _select(res, sigma, 1.0, point_sigma, view_factor)
+        if np.array_equal(tight_good, cur_good) and all(
+                np.array_equal(a, b) for a, b, g in zip(tight_keeps, cur_keeps, cur_good) if g):
             break
-        keep_prev = keeps
+        # Loose at first: while outliers still skew the model, good data look bad too.
+        keeps, good = _select(res, sigma, (3.0, 1.5, 1.0, 1.0, 1.0)[rnd], point_sigma,
+                              view_factor)
+        if good.sum() < 3:
+            raise CalibrationError("fewer than 3 views left after dropping outliers")
+        cur_keeps, cur_good = keeps, good
         keep_views = [View(v.object_xyz[k], v.image_xy[k], v.name)
-                      for v, k, g in zip(views, keeps, good_view) if g]
+                      for v, k, g in zip(views, keeps, good) if g]
         say("re-solve without outliers")
         s = _solve(keep_views, image_size, False, s["K"], s["dist"])
         used = {v.name: i for i, v in enumerate(keep_views)}
     kept = {v.name for v in keep_views}
     dropped_views = [v.name for v in views if v.name not in kept]
-    dropped_points = int(sum((~k).sum() for k, v in zip(keep_prev, views) if v.name in kept))
+    dropped_points = int(sum((~k).sum() for k, g in zip(cur_keeps, cur_good) if g))
     return keep_views, s, dropped_views, dropped_points
 
 
@@ -344,9 +357,20 @@ class LiveCalibration:
         self._since = 0
 
     def add(self, view: View) -> LiveStatus:
-        if len(view.image_xy) >= 20 and self._useful(view):
+        """Consider one frame's view; a view of a pose already kept (the screen held still)
+        replaces it when it has more points (a structured-light view after pattern views),
+        else is ignored: repeated poses would make the solve look certain without being so."""
+        if len(view.image_xy) < 20:
+            return self.status()
+        same = self._same_pose(view)
+        if same is not None:
+            if len(view.image_xy) > len(self.views[same].image_xy):
+                self.views[same] = view
+                self._since += 1
+        elif self._useful(view):
             self.views.append(view)
             self._since += 1
+        if self._since:
             if len(self.views) >= 3 and (self._since >= self.resolve_every or self.result is None):
                 self._since = 0
                 try:
@@ -354,6 +378,17 @@ class LiveCalibration:
                 except CalibrationError:
                     self.result = None
         return self.status()
+
+    def _same_pose(self, view: View) -> int | None:
+        H, _ = cv2.findHomography(view.object_xyz[:, :2], view.image_xy, cv2.RANSAC, 3.0)
+        if H is None:
+            return None
+        for i, v in enumerate(self.views):
+            p = cv2.perspectiveTransform(v.object_xyz[:, :2].reshape(-1, 1, 2).astype(np.float64),
+                                         H).reshape(-1, 2)
+            if np.median(np.linalg.norm(p - v.image_xy, axis=1)) < 2.0:
+                return i
+        return None
 
     def _useful(self, view: View) -> bool:
         if len(self.views) < 3:

@@ -158,6 +158,17 @@ def register(base: Triplet, other: Triplet, tracks: Tracks,
         return np.concatenate([r1.ravel(), r2.ravel()])
 
     p0 = np.concatenate([[np.log(s)], cv2.Rodrigues(R)[0].ravel(), t])
+    # Levenberg-Marquardt has no robust loss: leave out, before it, the points whose
+    # reprojection after the closed form is far off (wrong in one of the two structures).
+    e0 = np.linalg.norm(resid(p0).reshape(-1, 2), axis=1)
+    pt_err = np.zeros(len(ids_k))
+    np.maximum.at(pt_err, np.concatenate([pb, po]), e0)
+    good = pt_err <= max(5.0, 3 * float(np.median(pt_err)))
+    if good.sum() < th.min_common:
+        return None, "too few points reproject well after the closed-form fit"
+    ids_k, Xb, Xo = ids_k[good], Xb[good], Xo[good]
+    cb, pb, ob, fb = _observations(tracks, base, ids_k)
+    co, po, oo, fo = _observations(tracks, other, ids_k)
     sol = least_squares(resid, p0, method="lm", max_nfev=200)
     r = sol.fun.reshape(-1, 2)
     err = np.linalg.norm(r, axis=1)

@@ -1,9 +1,9 @@
 """Scene features for the extrinsics (paper §2.2, §2.4.1): SIFT, stable keypoints, matching.
 
 - **Temporal stability**: a static camera sees the static scene at the same pixels in every
-  frame; a keypoint of the first frame is kept only if every other frame has a keypoint within
-  ``stable_px`` with a similar descriptor. Keypoints on moving people and objects (and on the
-  background they uncover or hide) are dropped.
+  frame; a keypoint of the first frame is kept only if its neighbourhood is the same in every
+  other frame. Keypoints on moving people and objects (and on the background they uncover or
+  hide) are dropped.
 - **Matching**: nearest neighbours of SIFT descriptors with Lowe's ratio test, both ways
   (mutual), then geometric verification with the known intrinsics: an essential matrix by
   RANSAC on undistorted normalised points; only its inliers are kept.
@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from calibrate.tracks import normalise
 
@@ -47,16 +46,31 @@ def _sift(n_features: int) -> cv2.SIFT:
     return cv2.SIFT_create(nfeatures=n_features, contrastThreshold=0.01)
 
 
-def detect_stable(frames: list[np.ndarray], *, n_features: int = 4000, stable_px: float = 1.5,
-                  desc_tol: float = 0.5) -> CameraFeatures:
+def _patches(img: np.ndarray, xy: np.ndarray, r: int) -> np.ndarray:
+    """(N, (2r+1)^2) float32 patches around the rounded positions (edges replicated)."""
+    g = cv2.copyMakeBorder(img, r, r, r, r, cv2.BORDER_REPLICATE).astype(np.float32)
+    q = np.round(xy).astype(int) + r
+    off = np.arange(-r, r + 1)
+    rows = q[:, 1, None, None] + off[None, :, None]
+    cols = q[:, 0, None, None] + off[None, None, :]
+    return g[rows, cols].reshape(len(xy), -1)
+
+
+def detect_stable(frames: list[np.ndarray], *, n_features: int = 4000, min_ncc: float = 0.9,
+                  max_mad: float = 10.0, half_window: int = 5) -> CameraFeatures:
     """SIFT keypoints of ``frames[0]`` that are temporally stable over all ``frames``.
+
+    A keypoint is stable when its neighbourhood looks the same in every frame: normalised
+    cross-correlation of the ``2 half_window + 1`` patch at least ``min_ncc`` and mean
+    absolute difference at most ``max_mad`` grey levels. Whatever moves between frames
+    (people, a box carried through) fails that, and so do background keypoints it hides or
+    uncovers; image noise does not. Comparing patches instead of re-running SIFT on every
+    frame costs a few milliseconds per frame.
 
     Parameters
     ----------
     frames : images of one static camera (grey or BGR), at least one.
-    n_features : keypoints SIFT keeps per frame (strongest first).
-    stable_px : how far the same keypoint may move between frames (image noise).
-    desc_tol : largest descriptor distance, relative to the descriptor norm, for "same".
+    n_features : keypoints SIFT keeps (strongest first).
     """
     sift = _sift(n_features)
     grey = [_grey(np.asarray(f)) for f in frames]
@@ -66,16 +80,15 @@ def detect_stable(frames: list[np.ndarray], *, n_features: int = 4000, stable_px
                               np.zeros(0), grey[0], 0)
     xy = np.array([k.pt for k in kps], np.float64)
     keep = np.ones(len(kps), bool)
+    p0 = _patches(grey[0], xy, half_window)
+    c0 = p0 - p0.mean(1, keepdims=True)
     for g in grey[1:]:
-        k2, d2 = sift.detectAndCompute(g, None)
-        if d2 is None or not k2:
-            keep[:] = False
-            break
-        dist_px, idx = cKDTree(np.array([k.pt for k in k2])).query(xy, k=1)
-        near = dist_px <= stable_px
-        dd = np.linalg.norm(desc - d2[idx], axis=1) / np.maximum(
-            np.linalg.norm(desc, axis=1), 1e-6)
-        keep &= near & (dd <= desc_tol)
+        if g.shape != grey[0].shape:
+            raise ValueError(f"frames differ in size: {g.shape} vs {grey[0].shape}")
+        p = _patches(g, xy, half_window)
+        c = p - p.mean(1, keepdims=True)
+        ncc = (c0 * c).sum(1) / np.sqrt(np.maximum((c0 * c0).sum(1) * (c * c).sum(1), 1e-9))
+        keep &= (ncc >= min_ncc) & (np.abs(p - p0).mean(1) <= max_mad)
     return CameraFeatures(xy[keep], desc[keep],
                           np.array([k.size for k in kps])[keep],
                           np.array([k.angle for k in kps])[keep], grey[0], len(kps),

@@ -102,7 +102,7 @@ def _resect(group: Triplet, tracks: Tracks, min_points: int, thresh_px: float
             return group, added
         rvec, tvec = cv2.solvePnPRefineLM(X[inl.ravel()], tracks.xy_n[sel][inl.ravel()],
                                           np.eye(3), None, rvec, tvec)
-        group = Triplet(group.cams + [c], np.concatenate([group.R, cv2.Rodrigues(rvec)[0][None]]),
+        group = Triplet([*group.cams, c], np.concatenate([group.R, cv2.Rodrigues(rvec)[0][None]]),
                         np.concatenate([group.t, tvec.reshape(1, 3)]), group.track_ids, group.X,
                         group.rms_px)
         added.append(c)

@@ -140,18 +140,23 @@ def _run_inprocess(sc, model, layout, plan, steps, epochs, show):
     res = simulate(layout, model, model.observations(sc), steps, epochs=epochs, plan=plan,
                    on_step=tick)
     final = {n: nd.report(all_cameras=True) for n, nd in res.nodes.items()}
-    stats = _traffic(layout, res.messages, res.bytes)
+    stats = _traffic(layout, res.messages, res.bytes, res.alive)
     stats.update(lost=int(res.lost), cut=int(res.cut),
                  final_disagreement=float(res.disagreement[-1]) if res.disagreement else 0.0)
     return res.reports, final, stats
 
 
-def _traffic(layout: Layout, msgs: np.ndarray, nbytes: np.ndarray) -> dict[str, Any]:
-    per = {n: {"messages_per_step": float(msgs[:, j].mean()),
-               "bytes_per_step": float(nbytes[:, j].mean())}
-           for j, n in enumerate(layout.cameras)}
-    return {"messages_per_step_per_node": float(msgs.mean()),
-            "bytes_per_step_per_node": float(nbytes.mean()), "per_node": per}
+def _traffic(layout: Layout, msgs: np.ndarray, nbytes: np.ndarray,
+             alive: np.ndarray) -> dict[str, Any]:
+    """Means over the steps each node was running (nodes that never ran are left out)."""
+    per = {}
+    for j, n in enumerate(layout.cameras):
+        if alive[:, j].any():
+            per[n] = {"messages_per_step": float(msgs[alive[:, j], j].mean()),
+                      "bytes_per_step": float(nbytes[alive[:, j], j].mean())}
+    return {"messages_per_step_per_node": float(msgs[alive].mean()) if alive.any() else 0.0,
+            "bytes_per_step_per_node": float(nbytes[alive].mean()) if alive.any() else 0.0,
+            "per_node": per}
 
 
 # ---- processes ------------------------------------------------------------------------------

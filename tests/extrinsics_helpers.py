@@ -95,11 +95,11 @@ def _box(centre, size, seed: int, texel_m: float, name: str) -> list:
     sx, sy, sz = size
     lo = np.array([cx - sx / 2, cy - sy / 2, cz - sz / 2])
     faces = [  # origin, axis_u, axis_v, (size_u, size_v)
-        (lo + [0, 0, sz], (1, 0, 0), (0, 1, 0), (sx, sy)),
+        (lo + np.array([0, 0, sz]), (1, 0, 0), (0, 1, 0), (sx, sy)),
         (lo, (1, 0, 0), (0, 0, 1), (sx, sz)),
-        (lo + [0, sy, 0], (1, 0, 0), (0, 0, 1), (sx, sz)),
+        (lo + np.array([0, sy, 0]), (1, 0, 0), (0, 0, 1), (sx, sz)),
         (lo, (0, 1, 0), (0, 0, 1), (sy, sz)),
-        (lo + [sx, 0, 0], (0, 1, 0), (0, 0, 1), (sy, sz)),
+        (lo + np.array([sx, 0, 0]), (0, 1, 0), (0, 0, 1), (sy, sz)),
     ]
     out = []
     for k, (o, u, v, (a, b)) in enumerate(faces):

@@ -72,14 +72,15 @@ def small():
     return small_tower(40)
 
 
-def test_one_process_per_camera_with_loss_and_a_killed_node(small, tmp_path):
+def test_one_process_per_camera_with_loss_a_killed_and_a_restarted_node(small, tmp_path):
     sc, layout = small
-    plan = FaultPlan(loss=0.3, crashes=[Crash("cam07", at_step=25)], seed=3)
+    plan = FaultPlan(loss=0.3, seed=3, crashes=[Crash("cam07", at_step=25),
+                                                Crash("cam00", at_step=12, restart_step=20)])
     out = tmp_path / "poses.json"
     doc = run_distributed(sc, epochs=6, faults=plan, layout=layout, out=out, progress=False,
                           epoch_timeout_s=3.0, join_timeout_s=60.0)
     dist = doc["distributed"]
-    assert dist["mode"] == "processes" and dist["crashed"] == ["cam07"]
+    assert dist["mode"] == "processes" and dist["crashed"] == ["cam00", "cam07"]
     assert all(ep.startswith("tcp/127.0.0.1:") for ep in dist["endpoints"].values())
     assert dist["clock_timeouts"] <= 2          # only around the kill, if at all
     assert dist["lost"] > 50                     # the fault layer did drop messages
@@ -91,6 +92,7 @@ def test_one_process_per_camera_with_loss_and_a_killed_node(small, tmp_path):
     # the same plan in one process (deterministic loss pattern) gives the same answer
     ref = run_distributed(sc, epochs=6, faults=plan, layout=layout, mode="inprocess",
                           progress=False)
+    assert dist["sources"]["cam00"] == "cam00"          # the restarted process reported
     for n in ("cam00", "cam09"):
         a, b = doc["cameras"][n], ref["cameras"][n]
         assert np.hypot(a["x"] - b["x"], a["y"] - b["y"]) < 0.01, n

@@ -48,7 +48,7 @@ def _views(poses, n_frames=8, seed=0, skip=()):
     obj = _board_points()
     views = []
     for f in range(n_frames):
-        R_wb = cv2.Rodrigues(rng.normal(0, 0.3, 3) + [np.pi / 2, 0, 0])[0]
+        R_wb = cv2.Rodrigues(rng.normal(0, 0.3, 3) + np.array([np.pi / 2, 0, 0]))[0]
         t_wb = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.1, 3)
         Xw = obj @ R_wb.T + t_wb
         for name, (R, t) in poses.items():
@@ -114,3 +114,27 @@ def test_scale_from_pattern_and_baseline():
     assert abs(scale_from_baseline(rel, "cam0", "cam1", d_true) * s_true - 1) < 1e-9
     with pytest.raises(CalibrationError, match="posed camera"):
         scale_from_pattern(rel, _intr(poses), {"cam0": sightings["cam0"]})
+
+
+@pytest.mark.skipif(not DATA.exists(), reason="shared stereo data missing")
+def test_real_stereo_with_reference_intrinsics_matches_stereo_calibrate():
+    from calibrate.boards import detect_chessboard
+    from calibrate.targets import ChessboardTarget
+
+    # The intrinsics the data's README measured (k1, k2, p1, p2), fixed as in its
+    # stereoCalibrate run, which gives T = [-3.344, 0.042, 0.049] squares.
+    K = {"left": [[536.46, 0, 342.37], [0, 536.41, 235.55], [0, 0, 1]],
+         "right": [[542.27, 0, 328.31], [0, 541.53, 246.99], [0, 0, 1]]}
+    D = {"left": [-0.2786, 0.0672, 0.0018, -0.0003], "right": [-0.2777, 0.0886, -0.0006, 0.0013]}
+    intr = {c: Intrinsics(c, (640, 480), np.array(K[c]), np.array(D[c])) for c in K}
+    target = ChessboardTarget(9, 6, 1.0)
+    views = []
+    for i, lf in enumerate(sorted(DATA.glob("left*.jpg"))):
+        for cam, f in (("left", lf), ("right", DATA / lf.name.replace("left", "right"))):
+            r = detect_chessboard(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), target)
+            if r is not None:
+                views.append(BoardView(cam, i, r[0], r[1]))
+    ext, _ = board_extrinsics(views, intr, reference="left")
+    T = ext.cameras["right"].t_cam_world
+    assert np.linalg.norm(T - [-3.344, 0.042, 0.049]) < 0.01  # squares (0.3 % of |T|)
+    assert rotation_angle_deg(ext.cameras["right"].R_cam_world) == pytest.approx(0.31, abs=0.05)

@@ -162,3 +162,34 @@ def test_status_report():
         assert s["pan"]["deg"] == pytest.approx(10, abs=TICK_DEG) and s["pan"]["torque"]
         assert s["tilt"]["hardware_error"] == [] and 10 < s["tilt"]["voltage_v"] < 12
         h.torque(False)
+
+
+def test_open_heads_shares_one_bus_per_url():
+    from heads_helpers import sim_url
+
+    from drivers.dynamixel.head import open_heads
+    from mocks.dxlsim import registry
+
+    url, name = sim_url("1,2,3,4", speed=20)
+    heads = open_heads([HeadConfig("a", url, 1, 2), HeadConfig("b", url, 3, 4)])
+    try:
+        assert heads["a"].bus is heads["b"].bus
+        result = move_heads([(heads["a"], D(10), 0.0), (heads["b"], D(-10), 0.0)])
+        assert math.degrees(result[1][0]) == pytest.approx(-10, abs=TICK_DEG)
+        for h in heads.values():
+            h.torque(False)
+        assert not any(s.torque for s in registry.get_bus(name).servos)
+    finally:
+        heads["a"].bus.close()
+        registry.remove_bus(name)
+
+
+def test_a_servo_not_in_position_mode_is_refused():
+    from drivers.errors import DeviceError
+
+    with sim_bus("1,2", speed=20) as (bus, sim):
+        sim.servo(2).mem[11] = 1                      # velocity control mode
+        with pytest.raises(DeviceError, match=r"servo 2 register operating_mode: operating "
+                                              r"mode 1, a head needs position control"):
+            _head(bus).move_to(D(10), 0.0)
+        assert not sim.servo(1).torque and not sim.servo(2).torque

@@ -131,17 +131,21 @@ def test_busy_flag_after_an_exception_is_cleared():
         assert bus.stats.reopens == 1
 
 
-def test_a_late_reply_is_not_taken_as_the_answer():
-    # 9600 bps: the first reply is still "on the wire" (~25 ms) when the next request goes out
-    with sim_bus("1", baud=9600) as (bus, sim):
+def test_a_late_reply_is_not_taken_as_the_answer(monkeypatch):
+    with sim_bus("1") as (bus, _):
+        # a status packet that arrives just after the SDK flushed the input (as a late reply
+        # to a request that timed out does): flushing never catches it
+        monkeypatch.setattr(bus.port, "clearPort", lambda: None)
         stock = sdk.PacketHandler(2.0)
         stock.readTx(bus.port, 1, 65, 1)        # a read whose reply nobody waited for
         sdk_fixes.release(bus.port)
         with pytest.raises(IndexError):          # stock: takes the 1-byte reply for 4 bytes
             stock.read4ByteTxRx(bus.port, 1, 132)
         sdk_fixes.release(bus.port)
-        time.sleep(0.1)
+        time.sleep(0.05)
+        while bus.port.readPort(100):            # drop what is left
+            pass
         stock.readTx(bus.port, 1, 65, 1)
         sdk_fixes.release(bus.port)
-        assert bus.read_raw(1, "present_position") == 2048      # ours: checked, retried
+        assert bus.read_raw(1, "present_position") == 0 + 2048   # ours: checked, retried
         assert bus.stats.retries >= 1

@@ -79,17 +79,16 @@ def test_pattern_files_round_trip_and_db_cache(pattern_dir, tmp_path):
     assert p.size_px == (1024, 640)
     db = load_db(p)
     assert len(db.xy) > 2000 and db.desc.shape == (len(db.xy), 128)
-    # A stale cache (another image) is rebuilt, not trusted.
-    import shutil
-    d = tmp_path / "p"
-    shutil.copytree(pattern_dir, d)
-    write_pattern(tmp_path / "other", generate_pattern(1024, 640, 0.3, seed=5))
-    shutil.copy(tmp_path / "other" / DB_FILE, d / DB_FILE)
-    db2 = load_db(read_pattern(d))
-    assert np.array_equal(db2.xy, db.xy)
-    # A corrupt cache too.
+    # A stale cache (another image) is rebuilt, not trusted; a corrupt one too.
+    d, other = tmp_path / "p", tmp_path / "other"
+    write_pattern(d, generate_pattern(320, 240, 0.3, seed=5))
+    write_pattern(other, generate_pattern(320, 240, 0.3, seed=6))
+    own = load_db(read_pattern(d))
+    (d / DB_FILE).write_bytes((other / DB_FILE).read_bytes())
+    assert np.array_equal(load_db(read_pattern(d)).xy, own.xy)
     (d / DB_FILE).write_bytes(b"garbage")
-    assert np.array_equal(load_db(read_pattern(d)).xy, db.xy)
+    assert np.array_equal(load_db(read_pattern(d)).xy, own.xy)
+    assert not np.array_equal(load_db(read_pattern(other)).xy[:50], own.xy[:50])
 
 
 def test_bad_pattern_files_are_format_errors(pattern_dir, tmp_path):

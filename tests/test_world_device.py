@@ -10,11 +10,12 @@ from world_helpers import TINY_SCENE, write_tiny_scene
 
 from drivers.camera import Camera
 from drivers.dynamixel.head import PanTiltHead
-from drivers.errors import UsageError, UserError
+from drivers.errors import UserError
 from drivers.head_config import HeadConfig, JointConfig
 from drivers.registry import open_device
 from mocks.dxlsim.registry import remove_bus
 from mocks.world.render import Sphere, project_points
+from mocks.world.scene import load_scene
 from mocks.world.simulator import forget_worlds
 
 
@@ -58,10 +59,13 @@ def test_bad_sim_urls_say_why(scene: Path, url: str, message: str) -> None:
         open_device("cameras", url.format(scene=scene))
 
 
-def test_sim_camera_on_an_unopened_bus_is_a_usage_error(scene: Path) -> None:
-    cam = open_device("cameras", f"sim://{scene}#cam0?bus=nobus-here&clock=manual")
-    with pytest.raises(UsageError, match="no simulated bus"):
-        cam.grab()
+def test_sim_camera_before_its_bus_is_opened_sees_from_the_rest_position(
+        scene: Path, caplog: pytest.LogCaptureFixture) -> None:
+    # head1 maps servo 0 rad to joint (5 deg, 0): where a bus created later starts too.
+    cam = open_device("cameras", f"sim://{scene}#cam1?bus=nobus-here&clock=manual")
+    cam.grab()
+    assert np.allclose(cam.world.head_angles("head1"), (np.deg2rad(5.0), 0.0))
+    assert "not open yet" in caplog.text
 
 
 def test_moving_the_head_over_the_bus_moves_the_pixel_as_kinematics_predict(
@@ -117,17 +121,29 @@ def test_world_applies_the_scene_servo_mapping(scene: Path) -> None:
 def test_example_sim_rig_matches_the_default_scene() -> None:
     from rig.config import load_config
 
-    forget_worlds()
     cfg = load_config(Path(__file__).parents[1] / "examples" / "sim-rig.toml")
-    world = open_device("simulators", "world://default")
-    assert sorted(cfg.cameras) == world.cameras
+    assert cfg.scene == "world://default?bus=demo"
+    scene = load_scene("default")
+    assert sorted(cfg.cameras) == list(scene.cameras)
     for name, cam in cfg.cameras.items():
         head = cfg.heads[cam.head]
-        spec = world.scene.heads[world.camera_spec(name).head]
+        spec = scene.heads[scene.cameras[name].head]
         assert (head.pan_id, head.tilt_id) == (spec.pan_id, spec.tilt_id)
         assert (head.pan.direction, head.pan.offset_deg) == (spec.pan.direction,
                                                              spec.pan.offset_deg)
         assert (head.tilt.direction, head.tilt.offset_deg) == (spec.tilt.direction,
                                                                spec.tilt.offset_deg)
         assert cam.url == f"sim://default#{name}?bus=demo"
-    forget_worlds()
+
+
+def test_a_world_handle_drives_the_clock_of_its_cameras(scene: Path) -> None:
+    cam = open_device("cameras", f"sim://{scene}#cam0?clock=real")
+    world = open_device("simulators", f"world://{scene}")     # clock=manual: it drives
+    assert world is cam.world
+    world.set_time(2.0)
+    cam.grab()
+    assert world.time_s == 2.0
+    open_device("cameras", f"sim://{scene}#cam1")              # real clock asked: ignored
+    world.advance(0.5)
+    assert world.time_s == 2.5
+    assert cam.grab().stamp_ns == 2_500_000_000

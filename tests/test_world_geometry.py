@@ -66,7 +66,7 @@ def test_rays_beyond_the_fold_of_the_lens_are_invalid() -> None:
 
 
 def test_rendered_dots_land_on_projected_points() -> None:
-    # Spheres of ~3 px radius at known 3-D points, seen through a distorted camera with an
+    # Spheres of ~4 px radius at known 3-D points, seen through a distorted camera with an
     # arbitrary pose; their rendered centroids must sit within 0.05 px of cv2.projectPoints.
     rng = np.random.default_rng(3)
     w, h = SIZE_SMALL
@@ -77,8 +77,8 @@ def test_rendered_dots_land_on_projected_points() -> None:
     z = rng.uniform(2, 4, len(uv))
     xy, _ = undistort_pixels(uv, K_SMALL, DIST_SMALL)
     X = (np.c_[xy * z[:, None], z] - t) @ R               # world points
-    prims = [Sphere(x, 3.0 * zz / K_SMALL[0, 0], emissive=True) for x, zz in zip(X, z)]
-    img = render_primitives(prims, R, t, K_SMALL, DIST_SMALL, SIZE_SMALL, supersample=6,
+    prims = [Sphere(x, 4.0 * zz / K_SMALL[0, 0], emissive=True) for x, zz in zip(X, z)]
+    img = render_primitives(prims, R, t, K_SMALL, DIST_SMALL, SIZE_SMALL, supersample=4,
                             channels=1)
     found = blob_centroids(img)
     want = cv2.projectPoints(X, cv2.Rodrigues(R)[0], t, K_SMALL, DIST_SMALL)[0].reshape(-1, 2)

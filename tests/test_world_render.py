@@ -31,7 +31,7 @@ def test_colour_texture_keeps_bgr_channels_and_background() -> None:
     tex = np.zeros((20, 20, 3), np.uint8)
     tex[..., 2] = 200   # red in BGR
     img = render_plane_view(tex, 0.01, np.eye(3), np.array([-0.1, -0.1, 0.5]), K_SMALL,
-                            np.zeros(5), SIZE_SMALL, background=(10, 20, 30))
+                            np.zeros(5), SIZE_SMALL, background=(10, 20, 30), supersample=1)
     assert img.shape == (SIZE_SMALL[1], SIZE_SMALL[0], 3)
     centre = img[int(K_SMALL[1, 2]), int(K_SMALL[0, 2])]
     assert centre.tolist() == [0, 0, 200]

@@ -118,3 +118,40 @@ def test_ground_truth_is_consistent_with_the_kinematics(world: World) -> None:
     assert gt["marker"]["radius_m"] == 0.08
     world.clear_head_angles()
     assert world.head_angles("head0") == (0.0, 0.0)
+
+
+def test_marker_trajectories_and_screen_path(tmp_path: Path) -> None:
+    text = TINY_SCENE.replace('''[marker.trajectory]
+kind = "ellipse"
+centre = [2.0, 1.5]
+radii = [1.0, 0.6]
+period_s = 20.0''', '''[marker.trajectory]
+kind = "waypoints"
+points = [[1.0, 1.0], [3.0, 1.0], [3.0, 2.0]]
+speed_m_s = 0.5''').replace('''bezel_mm = 10.0''', '''bezel_mm = 10.0
+
+[[screen.path]]
+t_s = 0.0
+centre = [1.0, 1.0, 1.2]
+facing = [0.2, 0.2, 2.2]
+
+[[screen.path]]
+t_s = 4.0
+centre = [3.0, 1.0, 1.2]
+facing = [3.8, 0.2, 2.2]''')
+    w = World(load_scene(write_tiny_scene(tmp_path, text)))
+    m = w.scene.marker
+    assert np.allclose(m.position(0.0), [1.0, 1.0, 1.0])
+    assert np.allclose(m.position(5.0), [3.0, 1.5, 1.0])          # 2.5 m along
+    loop = 2 + 1 + np.sqrt(5)                                    # back to the start
+    assert np.allclose(m.position(2 * loop + 1.0), [1.5, 1.0, 1.0])
+    w.set_time(2.0)
+    T = w.screen_geometry()["T_world_screen"]
+    centre = T[:3, :3] @ [320 * 0.0005, 240 * 0.0005, 0] + T[:3, 3]
+    assert np.allclose(centre, [2.0, 1.0, 1.2])
+    assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3))
+    w.advance(1.0)
+    assert w.time_s == 3.0
+    w.hide_screen()
+    assert w.screen_geometry()["T_world_screen"] is None
+    assert all(p.name != "screen" for p in w.primitives())

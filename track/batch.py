@@ -4,8 +4,9 @@ Unknowns: every camera's (x, y, yaw) except the gauge camera (fixed at the origi
 the object position at every step from the first observation to the last. Eq. 1's Brownian
 velocity is written on positions: v_t = p_{t+1} - p_t, so the motion prior is the second
 difference (p_{t+1} - 2 p_t + p_{t-1}) / velocity_noise_std. Observation residuals are the
-reprojection errors over pixel_noise_std. The sparse problem goes to scipy's trust-region
-least squares with the Jacobian's sparsity pattern (finite differences in column groups).
+reprojection errors over pixel_noise_std. The sparse problem is solved by Levenberg-Marquardt
+on the sparse normal equations (analytic Jacobian, scipy's sparse LU): scipy's least_squares
+with an LSMR trust region stalled on these long, badly conditioned trajectories.
 
 Non-convex, so it starts from the online KF's estimate, and uses the observations the KF's
 gate accepted; after converging, rows are re-gated on their residuals (chi-square, 2 dof) and
@@ -16,8 +17,7 @@ information at the optimum.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import csc_matrix, lil_matrix
+from scipy.sparse import coo_matrix
 from scipy.sparse import eye as speye
 from scipy.sparse.linalg import splu
 
@@ -29,7 +29,7 @@ from track.scenario import Scenario
 __all__ = ["batch_map"]
 
 
-def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_nfev: int = 60):
+def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_iter: int = 50):
     """MAP camera poses and trajectory from the filter result ``start`` (a SlatResult)."""
     from track.slat import SlatResult
 
@@ -47,25 +47,9 @@ def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_nfev: int = 60)
                          np.concatenate([start.poses[names[c]][0] for c in cams]) if cams
                          else np.zeros(0)])
     gate_d2 = -2.0 * np.log1p(-gate_prob)
-    sv, sp = sc.velocity_noise_std, sc.pixel_noise_std
-    res = None
-    for _ in range(3):
-        rows = np.flatnonzero(used & np.isin(sc.cam, [*cams, gauge]))
-        fun, sparsity = _problem(sc, models, rows, t0, T, col, gauge, nc, sv, sp)
-        res = least_squares(fun, x0, jac_sparsity=sparsity, method="trf", x_scale="jac",
-                            tr_solver="lsmr", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
-        x0 = res.x
-        # re-gate every row in range on its residual at the optimum
-        cand = np.flatnonzero((sc.t >= t0) & (sc.t <= t1) & np.isin(sc.cam, [*cams, gauge]))
-        r = _obs_residuals(sc, models, cand, res.x, t0, T, col, gauge) * sp
-        keep = np.zeros_like(used)
-        keep[cand] = np.sum(r ** 2, axis=1) / sp ** 2 <= gate_d2
-        if np.array_equal(keep, used):
-            break
-        used = keep
-    if res is None or not np.all(np.isfinite(res.x)):
-        raise SolverError("batch MAP did not converge")
-    J = csc_matrix(res.jac)
+    x, used = _solve_gated(sc, models, used, x0, t0, t1, T, col, cams, gauge, gate_d2, max_iter)
+    rows = np.flatnonzero(used & np.isin(sc.cam, [*cams, gauge]))
+    r, J = _residuals_jacobian(sc, models, rows, x, t0, T, col, gauge, nc)
     H = (J.T @ J).tocsc() + 1e-9 * speye(J.shape[1], format="csc")
     lu = splu(H)
     poses = {names[gauge]: (np.zeros(3), np.zeros((3, 3)))}
@@ -74,16 +58,15 @@ def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_nfev: int = 60)
         E = np.zeros((H.shape[0], 3))
         E[k:k + 3] = np.eye(3)
         P = lu.solve(E)[k:k + 3]
-        m = res.x[k:k + 3].copy()
+        m = x[k:k + 3].copy()
         m[2] = wrap(m[2])
         poses[names[c]] = (m, 0.5 * (P + P.T))
     traj = np.empty((sc.steps, 2))
-    traj[t0:t1 + 1] = res.x[:2 * T].reshape(T, 2)
+    traj[t0:t1 + 1] = x[:2 * T].reshape(T, 2)
     traj[:t0] = traj[t0]
     traj[t1 + 1:] = traj[t1]
     return SlatResult("batch", poses, traj, names[gauge], used, None, None,
-                      {"cost": float(res.cost), "nfev": int(res.nfev),
-                       "status": int(res.status)})
+                      {"cost": float(0.5 * r @ r), "observations": int(rows.size)})
 
 
 def _unpack(x, T, col, gauge, cam_idx):
@@ -106,28 +89,92 @@ def _obs_residuals(sc, models, rows, x, t0, T, col, gauge):
     return out
 
 
-def _problem(sc, models, rows, t0, T, col, gauge, nc, sv, sp):
+def _residuals_jacobian(sc, models, rows, x, t0, T, col, gauge, nc):
+    """Stacked residuals (2N + 2(T-2),) and their sparse Jacobian (analytic)."""
     n = 2 * T + 3 * nc
+    P, poses = _unpack(x, T, col, gauge, sc.cam[rows])
+    tt = sc.t[rows] - t0
+    r_obs = np.empty((len(rows), 2))
+    J_obs = np.empty((len(rows), 2, 5))
+    for c in np.unique(sc.cam[rows]):
+        sel = sc.cam[rows] == c
+        uv, _ = models[c].project(P[tt[sel]], poses[sel])
+        r_obs[sel] = (uv - sc.uv[rows][sel]) / sc.pixel_noise_std
+        J_obs[sel] = models[c].jacobian(P[tt[sel]], poses[sel]) / sc.pixel_noise_std
+    ri, ci, vi = [], [], []
+    base = 2 * np.arange(len(rows))
+    for k in range(2):                       # residual component
+        for d in range(2):                   # object position
+            ri.append(base + k)
+            ci.append(2 * tt + d)
+            vi.append(J_obs[:, k, d])
+        cam_col = np.array([2 * T + 3 * col[c] if c != gauge else -1 for c in sc.cam[rows]])
+        ok = cam_col >= 0
+        for d in range(3):                   # camera pose
+            ri.append((base + k)[ok])
+            ci.append(cam_col[ok] + d)
+            vi.append(J_obs[ok, k, 2 + d])
     m_obs = 2 * len(rows)
-    m_mot = 2 * max(T - 2, 0)
-    S = lil_matrix((m_obs + m_mot, n), dtype=np.int8)
-    for i, r in enumerate(rows):
-        tt = int(sc.t[r]) - t0
-        S[2 * i:2 * i + 2, 2 * tt:2 * tt + 2] = 1
-        c = int(sc.cam[r])
-        if c != gauge:
-            k = 2 * T + 3 * col[c]
-            S[2 * i:2 * i + 2, k:k + 3] = 1
-    for j in range(T - 2):
-        for d in range(3):
-            S[m_obs + 2 * j, 2 * (j + d)] = 1
-            S[m_obs + 2 * j + 1, 2 * (j + d) + 1] = 1
+    sv = sc.velocity_noise_std
+    j = np.arange(max(T - 2, 0))
+    for d in range(2):
+        for off, coef in ((0, 1.0), (1, -2.0), (2, 1.0)):
+            ri.append(m_obs + 2 * j + d)
+            ci.append(2 * (j + off) + d)
+            vi.append(np.full(len(j), coef / sv))
+    r_mot = ((P[2:] - 2 * P[1:-1] + P[:-2]) / sv).ravel()
+    J = coo_matrix((np.concatenate(vi), (np.concatenate(ri), np.concatenate(ci))),
+                   shape=(m_obs + 2 * len(j), n)).tocsr()
+    return np.concatenate([r_obs.ravel(), r_mot]), J
 
-    def fun(x):
-        r_obs = _obs_residuals(sc, models, rows, x, t0, T, col, gauge).ravel()
-        P = x[:2 * T].reshape(T, 2)
-        r_mot = ((P[2:] - 2 * P[1:-1] + P[:-2]) / sv).ravel()
-        return np.concatenate([r_obs, r_mot])
 
-    del sp
-    return fun, S.tocsr()
+def _levenberg_marquardt(fun, x, max_iter: int):
+    """Sparse Levenberg-Marquardt: solve (J'J + lam diag) dx = -J'r with a sparse LU."""
+    r, J = fun(x)
+    cost, lam = 0.5 * r @ r, 1e-3
+    for _ in range(max_iter):
+        H = (J.T @ J).tocsc()
+        g = J.T @ r
+        d = H.diagonal()
+        while True:
+            A = H + speye(H.shape[0], format="csc").multiply(lam * d + 1e-12)
+            dx = -splu(A.tocsc()).solve(g)
+            r2, J2 = fun(x + dx)
+            c2 = 0.5 * r2 @ r2
+            if c2 < cost:
+                break
+            lam *= 10
+            if lam > 1e12:
+                return x
+        x, r, J = x + dx, r2, J2
+        done = cost - c2 < 1e-10 * cost
+        cost, lam = c2, max(lam / 10, 1e-9)
+        if done:
+            break
+    return x
+
+
+def _solve_gated(sc, models, used, x, t0, t1, T, col, cams, gauge, gate_d2, max_iter):
+    nc = len(cams)
+    for _ in range(3):
+        rows = np.flatnonzero(used & np.isin(sc.cam, [*cams, gauge]))
+        x = _levenberg_marquardt(
+            lambda z, rows=rows: _residuals_jacobian(sc, models, rows, z, t0, T, col, gauge, nc),
+            x, max_iter)
+        if not np.all(np.isfinite(x)):
+            raise SolverError("batch MAP diverged")
+        # re-gate every row in range on its residual at the optimum
+        cand = np.flatnonzero((sc.t >= t0) & (sc.t <= t1) & np.isin(sc.cam, [*cams, gauge]))
+        rr = _obs_residuals(sc, models, cand, x, t0, T, col, gauge)
+        keep = np.zeros_like(used)
+        keep[cand] = np.sum(rr ** 2, axis=1) <= gate_d2
+        for c in [*cams, gauge]:
+            # a camera the optimum cannot explain at all keeps the filter's rows: dropping
+            # them all would leave it unconstrained rather than wrong
+            sel = sc.cam == c
+            if keep[sel].sum() < 3:
+                keep[sel] = used[sel]
+        if np.array_equal(keep, used):
+            break
+        used = keep
+    return x, used

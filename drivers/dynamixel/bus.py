@@ -23,7 +23,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import dynamixel_sdk as sdk
@@ -36,6 +36,7 @@ from drivers.dynamixel.hardware_error import (
     decode_hardware_error,
     status_error_text,
 )
+from drivers.dynamixel.stats import BusStats, instrument
 from drivers.errors import (
     DeviceCommError,
     DeviceNotFound,
@@ -63,24 +64,6 @@ class ServoInfo:
     firmware: int | None
 
 
-@dataclass
-class BusStats:
-    """Traffic counters: instruction packets/bytes sent, status packets/bytes received."""
-
-    tx_packets: int = 0
-    tx_bytes: int = 0
-    rx_packets: int = 0
-    rx_bytes: int = 0
-    retries: int = 0
-    reopens: int = 0
-    extra: dict[str, int] = field(default_factory=dict)
-
-    def snapshot(self) -> dict[str, int]:
-        return {"tx_packets": self.tx_packets, "tx_bytes": self.tx_bytes,
-                "rx_packets": self.rx_packets, "rx_bytes": self.rx_bytes,
-                "retries": self.retries, "reopens": self.reopens}
-
-
 class DxlBus:
     """One serial bus of X-series servos. Use as a context manager or call :meth:`close`."""
 
@@ -97,25 +80,9 @@ class DxlBus:
         self._tables: dict[int, ControlTable] = {}
         # one transaction at a time on the half-duplex line, whichever thread asks
         self._lock = threading.RLock()
-        self._instrument()
+        instrument(self.port, self.stats)
 
     # -- port ------------------------------------------------------------------------------
-    def _instrument(self) -> None:
-        write, read = self.port.writePort, self.port.readPort
-
-        def counted_write(packet):
-            n = write(packet)
-            self.stats.tx_packets += 1
-            self.stats.tx_bytes += len(packet)
-            return n
-
-        def counted_read(length):
-            data = read(length)
-            self.stats.rx_bytes += len(data)
-            return data
-
-        self.port.writePort, self.port.readPort = counted_write, counted_read
-
     def open(self) -> DxlBus:
         try:
             ok = self.port.openPort() and self.port.setBaudRate(self.baud)

@@ -16,21 +16,22 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from drivers.dynamixel.bus import DxlBus
 from drivers.dynamixel.control_table import CENTER_TICK, TICK_RAD
-from drivers.errors import DeviceTimeout, LimitError
+from drivers.errors import DeviceError, DeviceTimeout, LimitError
 from drivers.head_config import HeadConfig, JointConfig
 
-__all__ = ["PanTiltHead", "control_cycle", "move_heads", "servo_rad_to_ticks",
+__all__ = ["PanTiltHead", "control_cycle", "move_heads", "open_heads", "servo_rad_to_ticks",
            "ticks_to_servo_rad"]
 
 log = logging.getLogger(__name__)
 
 _POLL_S = 0.002        # pause between arrival polls (lets other processes run)
 _RESEND_POLLS = 25     # stopped short of the goal this many polls: the goal packet was lost
+_POSITION_MODES = (3, 4, 5)   # position, extended position, current-based position
 
 
 def ticks_to_servo_rad(ticks: float) -> float:
@@ -139,6 +140,13 @@ class PanTiltHead:
             return
         c = self.config
         for sid in self.ids:
+            mode = self.bus.read_raw(sid, "operating_mode")
+            if mode not in _POSITION_MODES:
+                raise DeviceError(
+                    f"operating mode {mode}, a head needs position control (3; or 4, 5); set "
+                    "register 11 with torque off", device=f"servo {sid}",
+                    register="operating_mode")
+        for sid in self.ids:
             self.bus.write(sid, "profile_velocity", math.radians(c.profile_velocity_deg_s))
             self.bus.write(sid, "profile_acceleration",
                            math.radians(c.profile_acceleration_deg_s2))
@@ -173,6 +181,26 @@ class PanTiltHead:
                     flags[sid]["hardware_error_status"])),
             }
         return out
+
+
+def open_heads(configs: Iterable[HeadConfig]) -> dict[str, PanTiltHead]:
+    """Heads by name, opening each distinct bus URL once (heads sharing an adapter share one
+    :class:`DxlBus`, so :func:`move_heads` moves them in one cycle). Close with
+    ``for b in {h.bus for h in heads.values()}: b.close()``."""
+    from drivers.registry import open_device
+
+    buses: dict[str, DxlBus] = {}
+    heads = {}
+    try:
+        for c in configs:
+            if c.bus not in buses:
+                buses[c.bus] = open_device("buses", c.bus)
+            heads[c.name] = PanTiltHead(buses[c.bus], c)
+    except BaseException:
+        for b in buses.values():
+            b.close()
+        raise
+    return heads
 
 
 def move_heads(moves: Sequence[tuple[PanTiltHead, float, float]], *,

@@ -15,100 +15,19 @@ pattern), :func:`render_primitives` (what the scene renderer uses), :func:`proje
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from mocks.world.optics import check_dist, pixel_grid, project_points, undistort_pixels
+from mocks.world.mip import Mip
+from mocks.world.optics import project_points
+from mocks.world.rays import Rays, camera_rays
 
 __all__ = [
     "Disc", "Mip", "Rays", "Rect", "Sensor", "Sphere", "bounding_sphere", "camera_rays",
     "project_points", "render_plane_view", "render_primitives",
 ]
-
-
-# -- textures as mip pyramids -----------------------------------------------------------------
-class Mip:
-    """A texture and its box-filtered pyramid, sampled trilinearly.
-
-    Parameters
-    ----------
-    texture : (H, W) or (H, W, 3) uint8.
-
-    Level ``L`` texel ``k`` averages level-0 texels ``[k 2^L, (k+1) 2^L)``, so a level-0
-    coordinate ``c`` (texel centres at integers) is ``(c + 0.5) / 2^L - 0.5`` on level ``L``.
-    """
-
-    def __init__(self, texture: np.ndarray) -> None:
-        tex = np.asarray(texture)
-        if tex.dtype != np.uint8 or tex.ndim not in (2, 3) or (tex.ndim == 3 and tex.shape[2] != 3):
-            raise ValueError(f"texture must be (H, W) or (H, W, 3) uint8, got {tex.shape} "
-                             f"{tex.dtype}")
-        tex = tex.reshape(tex.shape[0], tex.shape[1], -1)
-        self.channels = tex.shape[2]
-        self.height, self.width = tex.shape[:2]
-        self.levels = [tex]
-        while max(tex.shape[:2]) > 1:
-            h, w = tex.shape[:2]
-            # Replicate the last row/column of an odd size so 2x2 averaging stays aligned.
-            t = np.pad(tex, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge").astype(np.float32)
-            t = (t[0::2, 0::2] + t[1::2, 0::2] + t[0::2, 1::2] + t[1::2, 1::2]) * 0.25
-            tex = np.round(t).astype(np.uint8)
-            self.levels.append(tex)
-
-    def sample(self, col: np.ndarray, row: np.ndarray, lod: np.ndarray) -> np.ndarray:
-        """Trilinear lookup.
-
-        Parameters
-        ----------
-        col, row : (M,) level-0 texel coordinates (texel (i, j) centre at col j, row i).
-        lod : (M,) level of detail, log2 of the sample footprint in level-0 texels.
-
-        Returns
-        -------
-        (M, C) float32 in 0..255.
-        """
-        lod = np.clip(lod, 0.0, len(self.levels) - 1.0)
-        base = np.floor(lod).astype(np.int32)
-        frac = (lod - base).astype(np.float32)
-        out = np.empty((len(col), self.channels), np.float32)
-        for L in np.unique(base):
-            m = base == L
-            lo = self._bilinear(int(L), col[m], row[m])
-            if int(L) + 1 < len(self.levels):
-                hi = self._bilinear(int(L) + 1, col[m], row[m])
-                f = frac[m, None]
-                out[m] = lo * (1 - f) + hi * f
-            else:
-                out[m] = lo
-        return out
-
-    def _bilinear(self, level: int, col: np.ndarray, row: np.ndarray) -> np.ndarray:
-        tex = self.levels[level]
-        h, w = tex.shape[:2]
-        scale = 0.5 ** level
-        c = (col + 0.5) * scale - 0.5
-        r = (row + 0.5) * scale - 0.5
-        c0 = np.floor(c)
-        r0 = np.floor(r)
-        fc = (c - c0).astype(np.float32)[:, None]
-        fr = (r - r0).astype(np.float32)[:, None]
-        c0 = c0.astype(np.int64)
-        r0 = r0.astype(np.int64)
-        c1 = np.clip(c0 + 1, 0, w - 1)
-        r1 = np.clip(r0 + 1, 0, h - 1)
-        c0 = np.clip(c0, 0, w - 1)
-        r0 = np.clip(r0, 0, h - 1)
-        flat = tex.reshape(-1, tex.shape[2])
-        a = flat[r0 * w + c0].astype(np.float32)
-        b = flat[r0 * w + c1].astype(np.float32)
-        c_ = flat[r1 * w + c0].astype(np.float32)
-        d = flat[r1 * w + c1].astype(np.float32)
-        top = a + (b - a) * fc
-        bot = c_ + (d - c_) * fc
-        return top + (bot - top) * fr
 
 
 # -- primitives ------------------------------------------------------------------------------
@@ -198,78 +117,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / n
 
 
-# -- rays ------------------------------------------------------------------------------------
-TILE_PX = 16   # rays are grouped in square tiles so primitives can be culled per tile
-
-
-@dataclass(frozen=True)
-class Rays:
-    """The rays of one camera, grouped in tiles of ``TILE_PX`` pixels (all samples inside).
-
-    Attributes
-    ----------
-    d : (N, 3) unit directions in the camera frame, tile-major order.
-    valid : (N,) bool, False where the lens model has no exact inverse.
-    omega : (N,) angular size of a sample (rad), for texture filtering.
-    order : (N,) index of each ray in the row-major (h*s, w*s) sample grid.
-    starts : (T + 1,) the tile ``k`` holds rays ``starts[k]:starts[k + 1]``.
-    axis : (T, 3) unit axis of each tile's bounding cone; half_angle : (T,) its half angle.
-    """
-
-    d: np.ndarray
-    valid: np.ndarray
-    omega: np.ndarray
-    order: np.ndarray
-    starts: np.ndarray
-    axis: np.ndarray
-    half_angle: np.ndarray
-    d_soa: np.ndarray       # (3, N) the same directions, one contiguous row per component
-
-
-@functools.lru_cache(maxsize=16)
-def _rays_cached(key: tuple) -> Rays:
-    K = np.array(key[0]).reshape(3, 3)
-    dist = np.array(key[1])
-    (w, h), s = key[2], key[3]
-    uv = pixel_grid((w, h), s).reshape(-1, 2)
-    xy, valid = undistort_pixels(uv, K, dist)
-    d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    # Angular size of one sample: the larger of the distances to the next sample on each axis.
-    grid = d.reshape(h * s, w * s, 3)
-    gx = np.linalg.norm(np.gradient(grid, axis=1), axis=2)
-    gy = np.linalg.norm(np.gradient(grid, axis=0), axis=2)
-    omega = np.maximum(gx, gy).reshape(-1)
-    # Tile-major order: sort samples by (tile row, tile column).
-    ts = TILE_PX * s
-    rr, cc = np.divmod(np.arange(h * s * w * s), w * s)
-    ntx = -(-w * s // ts)
-    tile = (rr // ts) * ntx + cc // ts
-    order = np.argsort(tile, kind="stable")
-    counts = np.bincount(tile, minlength=int(tile.max()) + 1)
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    d, valid, omega = d[order], valid[order], omega[order]
-    axis = np.add.reduceat(d, starts[:-1], axis=0)
-    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-    cosang = np.einsum("ij,ij->i", d, np.repeat(axis, counts, axis=0))
-    half = np.arccos(np.clip(np.minimum.reduceat(cosang, starts[:-1]), -1, 1))
-    rays = Rays(d, valid, omega, order, starts, axis, half + omega.max(),
-                np.ascontiguousarray(d.T))
-    for arr in (d, valid, omega, order, starts, axis, rays.d_soa):
-        arr.setflags(write=False)
-    return rays
-
-
-def camera_rays(
-    K: np.ndarray, dist: np.ndarray | list | None, image_size: tuple[int, int],
-    supersample: int = 1,
-) -> Rays:
-    """The rays of every sample of the supersampled pixel grid (cached per camera)."""
-    key = (tuple(np.asarray(K, float).ravel().tolist()), tuple(check_dist(dist).tolist()),
-           (int(image_size[0]), int(image_size[1])), int(supersample))
-    return _rays_cached(key)
-
-
+# -- culling ---------------------------------------------------------------------------------
 def bounding_sphere(p: object) -> tuple[np.ndarray, float]:
     """Centre (3,) and radius of a sphere enclosing the primitive."""
     if isinstance(p, Rect):

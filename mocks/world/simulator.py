@@ -10,6 +10,7 @@ scene's initial angles.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -25,6 +26,8 @@ from mocks.world.scene import CameraSpec, Scene, load_scene, resolve_scene_path,
 from mocks.world.textures import feature_texture
 
 __all__ = ["World", "forget_worlds", "open_url", "shared_world"]
+
+log = logging.getLogger(__name__)
 
 
 _worlds: dict[tuple[str, str | None, str], World] = {}
@@ -56,7 +59,9 @@ def open_url(url: DeviceUrl) -> World:
 
     SCENE is an embedded scene name or a scene TOML path; ``bus`` makes the heads follow that
     simulated servo bus; ``instance`` names a separate world of the same scene; ``clock=real``
-    makes scene time follow the wall clock (default ``manual``: :meth:`World.advance`).
+    makes scene time follow the wall clock; the default ``manual`` makes the holder of this
+    handle the only one who moves time (:meth:`World.advance`), even for ``sim://`` cameras
+    of the same world opened before or after with their default real clock.
     """
     url.check_keys({"bus", "instance", "clock"})
     if not url.path:
@@ -67,19 +72,25 @@ def open_url(url: DeviceUrl) -> World:
     world = shared_world(url.path, url.get("bus") or None, url.get("instance", ""))
     if clock == "real":
         world.use_real_clock()
+    else:
+        world.use_manual_clock()
     return world
 
 
 class World:
-    """A scene in motion. Not thread-safe: one driver at a time."""
+    """A scene in motion. Rendering from several threads is safe; changing the scene (time,
+    screen, heads) while another thread renders gives that frame either state."""
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
         self._time_s = 0.0
         self._real_t0: float | None = None
+        self._manual = False
         self._bus_name: str | None = None
         self._angles: dict[str, tuple[float, float]] = {}
         self._frames: dict[str, int] = dict.fromkeys(scene.cameras, 0)
+        self._lock = threading.Lock()
+        self._warned: set[str] = set()
         self._statics = _static_prims(scene)
         self._screen_image: np.ndarray | None = None
         self._screen_pitch_m: float | None = None
@@ -125,9 +136,15 @@ class World:
         return self._time_s + time.monotonic() - self._real_t0
 
     def use_real_clock(self) -> None:
-        """From now on scene time also runs with the wall clock (live ``sim://`` cameras)."""
-        if self._real_t0 is None:
+        """From now on scene time also runs with the wall clock (live ``sim://`` cameras),
+        unless someone drives the time by hand (:meth:`use_manual_clock` wins)."""
+        if self._real_t0 is None and not self._manual:
             self._real_t0 = time.monotonic()
+
+    def use_manual_clock(self) -> None:
+        """Scene time moves only by :meth:`advance`/:meth:`set_time` from now on (a
+        ``world://`` handle with the default ``clock=manual`` drives the scene)."""
+        self._time_s, self._real_t0, self._manual = self.time_s, None, True
 
     def advance(self, dt_s: float | None = None) -> float:
         """Move scene time on by ``dt_s`` (default one frame at the scene's fps)."""
@@ -165,8 +182,14 @@ class World:
 
             try:
                 bus = get_bus(self._bus_name)
-            except KeyError as exc:
-                raise UsageError(str(exc).strip("'\"")) from None
+            except KeyError:
+                # Nobody opened the bus yet: its servos would start at tick 2048 (0 rad),
+                # which is where a bus created later will find them too.
+                if self._bus_name not in self._warned:
+                    self._warned.add(self._bus_name)
+                    log.warning("simulated bus %r is not open yet: heads of scene %r rest at "
+                                "servo 0 rad until it is", self._bus_name, self.scene.name)
+                return spec.joint_rad(0.0, 0.0)
             pan_s = bus.servo(spec.pan_id).present_position_rad()
             tilt_s = bus.servo(spec.tilt_id).present_position_rad()
             return spec.joint_rad(pan_s, tilt_s)
@@ -229,8 +252,11 @@ class World:
         for _ in range(n):
             frac = rng.uniform(*fill)
             d = width_m * cam.K[0, 0] / (frac * w)
-            u = rng.uniform(0.3, 0.7) * w
-            v = rng.uniform(0.3, 0.7) * h
+            # Keep the whole screen in view (roughly: tilt and lens shrink or grow it a bit).
+            fv = frac * w * img.shape[0] / img.shape[1] / h
+            mu, mv = min(0.5, frac / 2 + 0.06), min(0.5, fv / 2 + 0.06)
+            u = rng.uniform(mu, 1 - mu) * w
+            v = rng.uniform(mv, 1 - mv) * h
             ray = np.array([(u - cam.K[0, 2]) / cam.K[0, 0], (v - cam.K[1, 2]) / cam.K[1, 1], 1])
             centre = c + R.T @ (ray / np.linalg.norm(ray) * d)
             tilt = np.deg2rad(rng.uniform(0, max_tilt_deg))
@@ -286,8 +312,9 @@ class World:
         cam = self.camera_spec(camera)
         R, t = self.camera_pose(camera)
         r = self.scene.render
-        k = self._frames[camera]
-        self._frames[camera] = k + 1
+        with self._lock:   # cameras may grab from several threads; frame numbers stay unique
+            k = self._frames[camera]
+            self._frames[camera] = k + 1
         idx = self.cameras.index(camera)
         sensor = Sensor(blur_px=r.blur_px, exposure=r.exposure,
                         noise_std=r.noise_std if noise else 0.0,

@@ -13,7 +13,7 @@ from calibrate.views import detector_for
 from drivers.errors import CalibrationError, UsageError
 from drivers.recording import Recording
 from rig.cli.common import add_command, emit, positive_int
-from rig.progress import progress
+from rig.progress import progress, set_quiet
 
 EXAMPLE = """examples:
   rig intrinsics rec/ --camera cam0 --target pattern/pattern.json --out cam0.json
@@ -131,6 +131,7 @@ def _live_views(args: argparse.Namespace, target) -> tuple[list, tuple[int, int]
 
 
 def run(args: argparse.Namespace) -> int:
+    set_quiet(bool(args.quiet))
     target = parse_target(args.target)
     if args.live:
         views, size, n_frames = _live_views(args, target)

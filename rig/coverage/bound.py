@@ -125,3 +125,4 @@ def lp_bound(table: VisibilityTable, time_limit_s: float) -> float | None:
     lam = -np.asarray(res.ineqlin.marginals)          # prices of the coverage rows, >= 0
     val, _ = dual_value(T, lam)
     return val
+

@@ -13,7 +13,7 @@ import numpy as np
 from drivers.errors import FormatError
 from rig.coverage.instance import CoverageInstance
 
-__all__ = ["evaluate", "evaluate_plan"]
+__all__ = ["evaluate", "evaluate_plan", "vision_graph_components"]
 
 
 def _sees(inst_cam, pan_deg: float, tilt_deg: float, X: np.ndarray) -> np.ndarray:
@@ -73,6 +73,35 @@ def evaluate(inst: CoverageInstance, poses: Mapping[str, tuple[float, float]]) -
     return {"coverage": cw / tw if tw > 0 else 0.0, "covered": int(covered.sum()),
             "total": int(valid.sum()), "covered_weight": cw, "total_weight": tw,
             "seen_by": np.where(valid, counts, 0)}
+
+
+def vision_graph_components(inst: CoverageInstance, poses: Mapping[str, tuple[float, float]],
+                            min_overlap: int) -> int:
+    """Connected components of the graph "cameras n, m see >= min_overlap points in common"."""
+    X = inst.grid()
+    valid = np.ones(X.shape[0], dtype=bool)
+    for lo, hi in inst.obstacles:
+        valid &= ~np.all((lo < X) & (hi > X), axis=1)
+    names = list(inst.cameras)
+    masks = []
+    for name in names:
+        cam = inst.cameras[name]
+        sees = _sees(cam, *poses[name], X) & valid
+        for lo, hi in inst.obstacles:
+            sees &= ~_blocked(cam.position, X, lo, hi)
+        masks.append(sees)
+    parent = list(range(len(names)))
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            a = parent[a]
+        return a
+
+    for a in range(len(names)):
+        for b in range(a + 1, len(names)):
+            if int((masks[a] & masks[b]).sum()) >= min_overlap:
+                parent[find(a)] = find(b)
+    return len({find(a) for a in range(len(names))})
 
 
 def evaluate_plan(inst: CoverageInstance, plan: Mapping) -> dict:

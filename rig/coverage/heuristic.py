@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from rig.coverage.constraints import VisionGraph
 from rig.coverage.visibility import VisibilityTable
 
 __all__ = ["PAIR_MAX_NNZ", "Search", "greedy", "local_search", "solve_heuristic"]
@@ -38,6 +39,7 @@ class Search:
 
     table: VisibilityTable
     choice: np.ndarray
+    graph: VisionGraph | None = None     # optional connectivity penalty
     cnt: np.ndarray = field(init=False)
     blocks: list[sp.csr_matrix] = field(init=False)
 
@@ -50,7 +52,15 @@ class Search:
 
     @property
     def value(self) -> float:
+        """Covered weight."""
         return float(self.table.weights[self.cnt >= self.table.min_cameras].sum())
+
+    @property
+    def score(self) -> float:
+        """What the search maximises: covered weight minus the constraint penalty."""
+        if self.graph is None:
+            return self.value
+        return self.value - self.graph.cost(self.choice)
 
     def row(self, n: int, k: int) -> np.ndarray:
         b = self.blocks[n]
@@ -75,6 +85,8 @@ class Search:
     def best_response(self, n: int, rng: np.random.Generator | None = None) -> bool:
         """Move camera n to its best pose; True if the value went up."""
         g = self.gains(n)
+        if self.graph is not None:
+            g = g - self.graph.pose_costs(n, self.choice, self.blocks[n])
         cur = g[self.choice[n]]
         best = g.max()
         if best <= cur + 1e-9 * max(1.0, abs(cur)):
@@ -218,11 +230,13 @@ def local_search(s: Search, deadline: float, pairs: bool = True,
 
 
 def solve_heuristic(table: VisibilityTable, time_limit_s: float, seed: int = 0,
-                    init: np.ndarray | None = None,
-                    stop_at: float | None = None) -> tuple[np.ndarray, float, dict]:
+                    init: np.ndarray | None = None, stop_at: float | None = None,
+                    min_overlap: int = 0) -> tuple[np.ndarray, float, dict]:
     """Best choice found within ``time_limit_s`` (and its covered weight, and statistics).
 
     ``stop_at``: stop as soon as the value reaches it (a proven upper bound).
+    ``min_overlap`` > 0: keep the vision graph connected (:mod:`rig.coverage.constraints`);
+    ``stats["components"]`` tells whether that succeeded (1).
     """
     t0 = time.monotonic()
     deadline = t0 + time_limit_s
@@ -232,14 +246,19 @@ def solve_heuristic(table: VisibilityTable, time_limit_s: float, seed: int = 0,
     starts = [greedy(T)] if init is None else [np.asarray(init), greedy(T)]
     best_choice, best_val = None, -np.inf
     # Pair moves cost a sparse product per pair: worth it on mid-size tables only.
-    pairs = T.A.nnz <= PAIR_MAX_NNZ
+    graph = VisionGraph(T, min_overlap) if min_overlap > 0 else None
+    pairs = T.A.nnz <= PAIR_MAX_NNZ and graph is None    # pair moves know no penalty
+    if graph is not None:
+        # connectivity may need cameras that do not overlap yet: every camera is a neighbour
+        neighbours = [np.array([m for m in range(T.n_cameras) if m != n])
+                      for n in range(T.n_cameras)]
     for c in starts:
-        s = Search(T, c)
+        s = Search(T, c, graph)
         local_search(s, deadline, pairs=pairs, neighbours=neighbours)
-        if s.value > best_val:
-            best_choice, best_val = s.choice.copy(), s.value
+        if s.score > best_val:
+            best_choice, best_val = s.choice.copy(), s.score
     stats = {"restarts": 0, "improved": 0, "after_local_search": best_val}
-    s = Search(T, best_choice)
+    s = Search(T, best_choice, graph)
     cur_val = best_val
     N = T.n_cameras
     n_tilt = [np.unique(T.tilt_deg[n]).size for n in range(N)]
@@ -275,13 +294,15 @@ def solve_heuristic(table: VisibilityTable, time_limit_s: float, seed: int = 0,
         # zero by the deadline); the best state is kept apart
         frac = (time.monotonic() - t_start) / span
         tau = ACCEPT_WORSE * best_val * max(0.0, 1.0 - frac)
-        if s.value > best_val + 1e-12:
+        if s.score > best_val + 1e-12:
             local_search(s, deadline, pairs=pairs, neighbours=neighbours)
-            best_val, best_choice = s.value, s.choice.copy()
+            best_val, best_choice = s.score, s.choice.copy()
             stats["improved"] += 1
-        if s.value >= cur_val - tau:
-            cur_val = s.value
+        if s.score >= cur_val - tau:
+            cur_val = s.score
         else:
             for m in range(N):
                 s.set(m, int(saved[m]))
-    return best_choice, best_val, stats
+    if graph is not None:
+        stats["components"] = graph.n_components(best_choice)
+    return best_choice, table.value(best_choice), stats

@@ -58,6 +58,7 @@ class CoverageInstance:
     points: np.ndarray | None = None   # (N, 3) replaces the grid
     weights: np.ndarray | None = None  # (N,)
     obstacles: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    min_overlap: int = 0        # > 0: keep the vision graph connected (points in common)
 
     def grid(self) -> np.ndarray:
         """(N, 3) the points to cover: given points, or the room grid (design section 4)."""
@@ -121,7 +122,8 @@ def parse_instance(doc: Any, at: Where) -> CoverageInstance:
         if np.any(omax < omin):
             raise (oa / "max").error("expected max >= min on every axis")
         obstacles.append((omin, omax))
-    return CoverageInstance(lo, hi, spacing, M, cams, points, weights, obstacles)
+    min_overlap = integer(d.get("min_overlap", 0), at / "min_overlap", min=0)
+    return CoverageInstance(lo, hi, spacing, M, cams, points, weights, obstacles, min_overlap)
 
 
 def read_instance(path: str | Path) -> CoverageInstance:
@@ -147,6 +149,8 @@ def instance_doc(inst: CoverageInstance) -> dict[str, Any]:
         doc["weights"] = inst.weights
     if inst.obstacles:
         doc["obstacles"] = [{"min": lo, "max": hi} for lo, hi in inst.obstacles]
+    if inst.min_overlap:
+        doc["min_overlap"] = inst.min_overlap
     return doc
 
 

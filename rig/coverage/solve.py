@@ -5,8 +5,8 @@ Strategy (measured in docs/benchmarks/coverage.md):
 1. Build the visibility table (design section 3 with occlusion; points merged into classes).
 2. Small instances (the table has few nonzeros): the compact MILP with HiGHS, proven optimal.
 3. Otherwise, or when the MILP runs out of time: greedy + local search + perturbation restarts
-   for about half of the remaining time, then the Lagrangian bound (projected subgradient), then
-   the search again with whatever time is left.
+   for a third of the remaining time, then the Lagrangian bound (projected subgradient) for most
+   of the rest, then the search again with whatever time is left.
 
 ``optimal`` is true only when proven (HiGHS at zero gap, or a bound the found coverage reaches);
 ``upper_bound`` is a proven bound on the coverage any poses from the candidate samples can reach.
@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from rig.coverage.bound import dual_value, lagrangian_bound
+from rig.coverage.constraints import VisionGraph
 from rig.coverage.evaluate import evaluate
 from rig.coverage.heuristic import solve_heuristic
 from rig.coverage.instance import CoverageInstance
@@ -30,6 +31,9 @@ from rig.coverage.visibility import VisibilityTable, build_table
 __all__ = ["MILP_MAX_NNZ", "plan_from_choice", "solve"]
 
 MILP_MAX_NNZ = 200_000      # HiGHS proves these in seconds; beyond, the heuristic wins
+# The search reaches its plateau early; the subgradient bound converges slowly, so it gets more.
+SEARCH_SHARE = 0.35         # of the time left after the table
+BOUND_SHARE = 0.7           # of the time left after the first search
 
 
 def _proven(table: VisibilityTable, value: float, bound: float) -> bool:
@@ -91,7 +95,9 @@ def solve(instance: CoverageInstance, time_limit_s: float = 60.0, seed: int = 0,
         choice = np.zeros(table.n_cameras, dtype=np.int64)
         return plan_from_choice(instance, table, choice, 0.0, 0.0, True,
                                 {**extra, "method": "trivial"})
-    if method == "milp" or (method == "auto" and table.A.nnz <= MILP_MAX_NNZ):
+    # the MILP has no model of the vision-graph constraint: constrained instances are searched
+    use_milp = method == "milp" or (method == "auto" and table.A.nnz <= MILP_MAX_NNZ)
+    if use_milp and instance.min_overlap == 0:
         left = max(0.05, deadline - time.monotonic())
         r = solve_milp(table, left if method == "milp" else 0.6 * left)
         extra.update(method="milp", milp_status=r.status, seconds_milp=round(r.seconds, 3))
@@ -102,21 +108,28 @@ def solve(instance: CoverageInstance, time_limit_s: float = 60.0, seed: int = 0,
         milp_choice, milp_bound = None, None
     # Search, bound, search.
     left = max(0.0, deadline - time.monotonic())
-    choice, value, st = solve_heuristic(table, 0.5 * left, seed=seed, init=milp_choice)
+    mo = instance.min_overlap
+    choice, value, st = solve_heuristic(table, SEARCH_SHARE * left, seed=seed, init=milp_choice,
+                                        min_overlap=mo)
     bound_trivial, _ = dual_value(table, W / M)
     bound = bound_trivial if milp_bound is None else min(bound_trivial, milp_bound)
     left = max(0.0, deadline - time.monotonic())
     if left > 0 and not _proven(table, value, bound):
-        b, _, bst = lagrangian_bound(table, 0.6 * left, lower=value)
+        b, _, bst = lagrangian_bound(table, BOUND_SHARE * left, lower=value)
         bound = min(bound, b)
         extra["bound_iterations"] = bst["iterations"]
     left = max(0.0, deadline - time.monotonic())
     if left > 0.05 and not _proven(table, value, bound):
-        c2, v2, st2 = solve_heuristic(table, left, seed=seed + 1, init=choice, stop_at=bound)
-        if v2 > value:
+        c2, v2, st2 = solve_heuristic(table, left, seed=seed + 1, init=choice, stop_at=bound,
+                                      min_overlap=mo)
+        if v2 > value and st2.get("components", 1) <= st.get("components", 1):
             choice, value = c2, v2
         st["restarts"] += st2["restarts"]
     extra.update(method="heuristic" if milp_choice is None else "milp+heuristic",
                  restarts=st["restarts"], seconds=round(time.monotonic() - t0, 3))
-    return plan_from_choice(instance, table, choice, value, bound,
-                            _proven(table, value, bound), extra)
+    proven = _proven(table, value, bound)
+    if mo > 0:
+        connected = VisionGraph(table, mo).n_components(choice) == 1
+        extra.update(min_overlap=mo, vision_graph_connected=connected)
+        proven = proven and connected
+    return plan_from_choice(instance, table, choice, value, bound, proven, extra)

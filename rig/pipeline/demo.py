@@ -13,6 +13,7 @@ from rig.config import load_config
 from rig.pipeline.report import build_report, summary_table
 from rig.pipeline.run import run_rig
 from rig.pipeline.session import Session
+from rig.pipeline.visualise import write_rrd
 
 __all__ = ["demo_config_path", "run_demo"]
 
@@ -30,6 +31,7 @@ def run_demo(out: str | Path, *, resume: bool = False) -> dict[str, Any]:
     with Session(cfg) as session:
         run = run_rig(cfg, resume=resume, session=session)
         report = build_report(cfg, session, run["results"], out)
+    report["rrd"] = str(write_rrd(cfg, out / "demo.rrd"))
     report["seconds"] = round(time.monotonic() - t0, 2)
     write_json(out / "report.json", report)
     report["_table"] = summary_table(report) + f"\nwrote {out / 'report.json'}"

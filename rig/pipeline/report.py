@@ -8,18 +8,15 @@ from typing import Any
 
 import numpy as np
 
+from calibrate.extrinsics_file import read_extrinsics
 from calibrate.model_error import model_error
 from rig.config import RigConfig
 from rig.pipeline import stage_intrinsics
 from rig.pipeline.session import Session
+from rig.pipeline.stage_verify import rotation_error_deg
+from track.gauge import align_rigid
 
-__all__ = ["build_report", "rotation_error_deg", "summary_table"]
-
-
-def rotation_error_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
-    """Angle (deg) of the rotation between two (3, 3) rotations."""
-    c = (np.trace(np.asarray(R_a).T @ np.asarray(R_b)) - 1) / 2
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+__all__ = ["build_report", "summary_table"]
 
 
 def _intrinsics(state_root: Path, truth: dict[str, Any]) -> dict[str, Any]:
@@ -39,6 +36,71 @@ def _intrinsics(state_root: Path, truth: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _rotation_gauge(R_est: list[np.ndarray], R_true: list[np.ndarray]) -> np.ndarray:
+    """The rotation G minimising sum |R_est_i G - R_true_i| (the rig rotation of the gauge)."""
+    M = sum(Rt.T @ Re for Re, Rt in zip(R_est, R_true))
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return (U @ D @ Vt).T
+
+
+def _extrinsics(state_root: Path, truth: dict[str, Any]) -> dict[str, Any]:
+    """Errors of each linked group after its own gauge (the issue's: rig rotation from the
+    orientations, then scale and shift from the centres), and in the room frame as written."""
+    ext = read_extrinsics(state_root / "extrinsics" / "extrinsics.json")
+    tc = truth["cameras"]
+    rot, pos, per = [], [], {}
+    for group in ext.extra.get("groups", [sorted(ext.cameras)]):
+        Re = [ext.cameras[n].R_cam_world for n in group]
+        Rt = [np.asarray(tc[n]["R"]) for n in group]
+        G = _rotation_gauge(Re, Rt)          # R_est G ~ R_true (world change by G)
+        ce = np.array([G.T @ ext.cameras[n].centre_world for n in group])
+        ct = np.array([tc[n]["centre"] for n in group])
+        s = float(np.sum((ce - ce.mean(0)) * (ct - ct.mean(0))) / np.sum((ce - ce.mean(0)) ** 2))
+        shift = ct.mean(0) - s * ce.mean(0)
+        for k, n in enumerate(group):
+            r = rotation_error_deg(Re[k] @ G, Rt[k])
+            p = float(np.linalg.norm(s * ce[k] + shift - ct[k]))
+            per[n] = {"rot_err_deg": r, "pos_err_m": p,
+                      "room_rot_err_deg": rotation_error_deg(Re[k], Rt[k]),
+                      "room_pos_err_m": float(np.linalg.norm(ext.cameras[n].centre_world
+                                                             - ct[k]))}
+            rot.append(r)
+            pos.append(p)
+    return {"rot_err_deg_max": max(rot) if rot else None,
+            "pos_err_m_max": max(pos) if pos else None,
+            "rot_err_deg_median": float(np.median(rot)) if rot else None,
+            "room_rot_err_deg_max": max((c["room_rot_err_deg"] for c in per.values()),
+                                        default=None),
+            "room_pos_err_m_max": max((c["room_pos_err_m"] for c in per.values()),
+                                      default=None),
+            "groups": ext.extra.get("groups"), "unlinked": ext.extra.get("unlinked", {}),
+            "cameras": per}
+
+
+def _slat(result: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
+    """SLAT poses against the truth after the best rigid 2-D fit (SLAT's gauge is arbitrary)."""
+    tc = truth["cameras"]
+    names = sorted(result["cameras"])
+    if len(names) < 2:
+        return {"rms_pos_m": None, "rms_yaw_deg": None, "cameras": len(names)}
+    est = np.array([result["cameras"][n]["xy"] for n in names])
+    ref = np.array([np.asarray(tc[n]["centre"])[:2] for n in names])
+    R, t = align_rigid(est, ref)
+    err = np.linalg.norm(est @ R.T + t - ref, axis=1)
+    dyaw = np.arctan2(R[1, 0], R[0, 0])
+    yaw_true = []
+    for n in names:
+        axis = np.asarray(tc[n]["R"])[2]      # optical axis in the world
+        yaw_true.append(np.arctan2(axis[1], axis[0]))
+    yaw_err = np.angle(np.exp(1j * (np.array([result["cameras"][n]["yaw"] for n in names])
+                                    + dyaw - np.array(yaw_true))))
+    return {"rms_pos_m": float(np.sqrt(np.mean(err ** 2))),
+            "rms_yaw_deg": float(np.degrees(np.sqrt(np.mean(yaw_err ** 2)))),
+            "max_pos_m": float(err.max()), "cameras": len(names),
+            "detections": result.get("detections")}
+
+
 def build_report(cfg: RigConfig, session: Session, results: dict[str, Any],
                  out: Path) -> dict[str, Any]:
     """Score the finished stages against ``session.world``'s ground truth."""
@@ -46,14 +108,30 @@ def build_report(cfg: RigConfig, session: Session, results: dict[str, Any],
     root = cfg.state_dir
     report: dict[str, Any] = {
         "intrinsics": _intrinsics(root, truth) if "intrinsics" in results else {},
-        "extrinsics": {"rot_err_deg_max": None, "pos_err_m_max": None},
-        "slat": {"rms_pos_m": None, "rms_yaw_deg": None},
+        "extrinsics": _extrinsics(root, truth) if "extrinsics" in results else
+        {"rot_err_deg_max": None, "pos_err_m_max": None},
+        "slat": _slat(results["slat"], truth) if "slat" in results else
+        {"rms_pos_m": None, "rms_yaw_deg": None},
         "coverage": {"before": None, "after": None, "optimal": None},
         "heads": {"commanded": 0, "arrived": 0},
         "verify": {"rot_err_deg_max": None},
         "stages": {n: {k: v for k, v in r.items() if k != "cameras"}
                    for n, r in results.items()},
     }
+    if "plan" in results:
+        p = results["plan"]
+        report["coverage"] = {"before": p["initial_coverage"], "after": p["coverage"],
+                              "optimal": p["optimal"], "upper_bound": p["upper_bound"]}
+    if "apply" in results:
+        a = results["apply"]
+        report["heads"] = {"commanded": a["commanded"], "arrived": a["arrived"],
+                           "kinematics": a["kinematics"]}
+    if "verify" in results:
+        v = results["verify"]
+        report["verify"] = {"rot_err_deg_max": v["rot_err_deg_max"], "verified": v["verified"],
+                            "cameras": v["cameras"]}
+    if "heads" in results:
+        report["kinematics"] = results["heads"]["heads"]
     return report
 
 

@@ -8,7 +8,15 @@ from pathlib import Path
 from typing import Any
 
 from rig.config import RigConfig
-from rig.pipeline import stage_extrinsics, stage_intrinsics, stage_plan, stage_slat
+from rig.pipeline import (
+    stage_apply,
+    stage_extrinsics,
+    stage_heads,
+    stage_intrinsics,
+    stage_plan,
+    stage_slat,
+    stage_verify,
+)
 from rig.pipeline.runner import Stage, run_stages
 from rig.pipeline.session import Session
 from rig.pipeline.state import StateDir
@@ -24,10 +32,14 @@ def stages() -> list[Stage]:
         Stage("intrinsics", stage_intrinsics.run, inputs=stage_intrinsics.inputs),
         Stage("extrinsics", stage_extrinsics.run, needs=("intrinsics",),
               inputs=stage_extrinsics.inputs),
+        Stage("heads", stage_heads.run, needs=("intrinsics", "extrinsics"),
+              inputs=stage_heads.inputs),
         Stage("slat", stage_slat.run, needs=("intrinsics", "extrinsics"),
               inputs=stage_slat.inputs),
         Stage("plan", stage_plan.run, needs=("intrinsics", "extrinsics", "slat"),
               inputs=stage_plan.inputs),
+        Stage("apply", stage_apply.run, needs=("plan", "heads"), inputs=stage_apply.inputs),
+        Stage("verify", stage_verify.run, needs=("apply",), inputs=stage_verify.inputs),
     ]
 
 

@@ -70,12 +70,16 @@ def floor_plane(points: np.ndarray, centres: np.ndarray, *, seed: int = 0
             n, d = -n, -d
         if np.any(centres @ n - d <= 0):      # the floor is below every camera
             continue
-        count = int(np.sum(np.abs(points @ n - d) < thresh))
+        side = points @ n - d
+        if np.mean(side < -thresh) > 0.02:    # and nothing is below the floor
+            continue
+        count = int(np.sum(np.abs(side) < thresh))
         if count > best[2]:
             best = (n, d, count)
-    n, d, _ = best
-    if n is None:
-        raise CalibrationError("no floor plane below the cameras in the reconstructed points")
+    n, d, count = best
+    if n is None or count < max(20, 0.15 * len(points)):
+        raise CalibrationError("no floor plane below the cameras in the reconstructed points "
+                               f"(best: {max(count, 0)} of {len(points)} points)")
     inl = points[np.abs(points @ n - d) < thresh]
     m = inl.mean(0)
     n_ls = np.linalg.svd(inl - m)[2][2]

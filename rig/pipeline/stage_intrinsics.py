@@ -14,12 +14,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+import cv2
+
 from calibrate.intrinsics import LiveCalibration, View, calibrate_views, select_views
 from calibrate.intrinsics_file import Intrinsics, read_intrinsics, write_intrinsics
 from calibrate.pattern import generate_pattern, read_pattern, write_pattern
 from calibrate.targets import PatternTarget, parse_target
 from calibrate.views import detector_for
 from drivers.errors import CalibrationError, UsageError
+from drivers.files import write_bytes
 from rig.pipeline.runner import Context
 from rig.pipeline.session import Session
 from rig.progress import progress
@@ -56,12 +59,24 @@ def _target(ctx: Context, session: Session):
     return PatternTarget(folder / "pattern.json")
 
 
-def _views_sim(session: Session, camera: str, detect, n: int) -> list[View]:
+SWEEP_THUMBNAILS = 4    # frames of each camera's sweep kept for the picture
+
+
+def _keep(work: Path, camera: str, k: int, image) -> None:
+    if k < SWEEP_THUMBNAILS:
+        ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
+        if ok:
+            write_bytes(work / "sweeps" / f"{camera}_{k}.jpg", jpg.tobytes())
+
+
+def _views_sim(session: Session, camera: str, detect, n: int, work: Path) -> list[View]:
     world = session.world
     views = []
-    for k, T in enumerate(world.screen_poses_facing(camera, n, seed=hash(camera) % 1000)):
+    seed = sum(camera.encode())   # stable across runs (hash() of a str is not)
+    for k, T in enumerate(world.screen_poses_facing(camera, n, seed=seed)):
         world.set_screen_pose(T)
         frame = session.cameras[camera].grab()
+        _keep(work, camera, k, frame.image)
         v = detect(frame.image, f"{camera}/{k:03d}")
         if v is not None:
             views.append(v)
@@ -112,8 +127,8 @@ def run(ctx: Context) -> dict[str, Any]:
         cam = session.cameras[name]
         size = (cam.width, cam.height)
         if session.simulated:
-            views = _views_sim(session, name, detect, ctx.options.get("intrinsics_views",
-                                                                      VIEWS_SIM))
+            views = _views_sim(session, name, detect,
+                               ctx.options.get("intrinsics_views", VIEWS_SIM), ctx.work)
         else:
             views = _views_live(session, name, detect)
         if len(views) > MAX_VIEWS:

@@ -25,7 +25,8 @@ from rig.pipeline.runner import Context
 from rig.pipeline.session import Session
 from rig.progress import progress
 from track.gauge import align_rigid
-from track.marker import MarkerSpec, detect_marker
+from track.marker import MarkerSpec
+from track.marker_background import ChangeGatedMarker
 from track.scenario import Scenario, ScenarioCamera, write_result, write_scenario
 from track.slat import solve
 
@@ -42,24 +43,36 @@ def inputs(options: dict[str, Any]) -> Any:
 
 
 def _observe(session: Session) -> tuple[list[int], list[int], list[np.ndarray], list[str]]:
-    """(t, camera index, uv) of every detection, time step by time step."""
+    """(t, camera index, uv) of every detection, time step by time step.
+
+    The frames are kept until the run ends: each camera's background (the per-pixel median of
+    frames spread over the run) gates the colour detection to what moved.
+    """
     tr = session.config.tracking
     spec = MarkerSpec.parse(tr.marker)
     names = list(session.cameras)
-    ts, cs, uvs = [], [], []
+    frames: dict[str, list[np.ndarray]] = {n: [] for n in names}
     t0 = session.world.time_s if session.simulated else None
     for k in progress(range(tr.steps), "tracking the marker", total=tr.steps):
         if session.simulated:
             session.world.set_time(t0 + k * tr.step_s)
-        else:
-            time.sleep(max(0.0, tr.step_s))
-        for i, name in enumerate(names):
-            uv = detect_marker(session.cameras[name].grab().image, spec)
+        elif k:
+            time.sleep(tr.step_s)
+        for name in names:
+            frames[name].append(session.cameras[name].grab().image)
+    ts, cs, uvs = [], [], []
+    for i, name in enumerate(names):
+        f = frames.pop(name)
+        pick = np.linspace(0, len(f) - 1, min(len(f), 9)).round().astype(int)
+        det = ChangeGatedMarker.from_frames([f[j] for j in pick], spec)
+        for k, img in enumerate(f):
+            uv = det.detect(img)
             if uv is not None:
                 ts.append(k)
                 cs.append(i)
                 uvs.append(uv)
-    return ts, cs, uvs, names
+    order = np.argsort(ts, kind="stable")
+    return ([ts[j] for j in order], [cs[j] for j in order], [uvs[j] for j in order], names)
 
 
 def _scenario(session: Session, intr: dict, ts, cs, uvs, names) -> Scenario:

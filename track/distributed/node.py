@@ -157,8 +157,14 @@ class Node:
             if 0 <= self.step < step:
                 # A node that missed the end of a step (or whole steps) rolls up what it has.
                 b = c.belief if c.belief is not None else self._belief(c)
-                for _ in range(step - self.step):
-                    b = self.model.rollup(b)
+                try:
+                    for _ in range(step - self.step):
+                        b = self.model.rollup(b)
+                except np.linalg.LinAlgError:
+                    # an improper belief cannot be predicted: start the clique afresh and let
+                    # alignment refill it from the neighbours
+                    log.warning("%s: clique %d was improper; reset to the prior", self.name, c.k)
+                    b = self.model.initial(c.variables)
                 c.prior = b
             c.edges.clear()
             c.evidence = Canonical.empty()
@@ -315,8 +321,8 @@ class Node:
         b = self.current_belief()
         xy = self.model.object_xy(b)
         cams = {}
-        names = ([n for c in self.cliques.values() for n in c.variables if n != OBJECT]
-                 if all_cameras else [self.name])
+        names = [self.name] + ([n for c in self.cliques.values() for n in c.variables
+                                if n != OBJECT] if all_cameras else [])
         for n in dict.fromkeys(names):
             holders = [c.k for c in self.cliques.values() if n in c.variables] or [self.own]
             for k in holders:

@@ -30,6 +30,7 @@ class SimResult:
     reports: list[dict[str, dict[str, Any]]]    # per step: node -> end-of-step report
     messages: np.ndarray                        # (T, C) messages sent per step per node
     bytes: np.ndarray                           # (T, C) bytes sent per step per node
+    alive: np.ndarray                           # (T, C) bool: the node ran that step
     lost: int = 0
     cut: int = 0
     disagreement: list[float] = field(default_factory=list)   # per step, see agreement()
@@ -50,6 +51,7 @@ def simulate(layout: Layout, model: FilterModel, observations: dict[str, dict[in
     transports: dict[str, FaultyTransport] = {}
     T = len(steps)
     msgs, nbytes = np.zeros((T, len(cams)), int), np.zeros((T, len(cams)), int)
+    alive = np.zeros((T, len(cams)), bool)
     reports: list[dict[str, dict[str, Any]]] = []
     disagreement: list[float] = []
     lost = cut = 0
@@ -86,7 +88,8 @@ def simulate(layout: Layout, model: FilterModel, observations: dict[str, dict[in
             hub.deliver()
             clock += 1
         for j, name in enumerate(cams):
-            if name in nodes:
+            if name in nodes and name in before:
+                alive[i, j] = True
                 s0, b0 = before[name]
                 msgs[i, j] = nodes[name].counters["sent"] - s0
                 nbytes[i, j] = nodes[name].counters["sent_bytes"] - b0
@@ -96,7 +99,7 @@ def simulate(layout: Layout, model: FilterModel, observations: dict[str, dict[in
             on_step(step, nodes)
     for t in transports.values():
         lost, cut = lost + t.faults.lost, cut + t.faults.cut
-    return SimResult(nodes, reports, msgs, nbytes, lost, cut, disagreement)
+    return SimResult(nodes, reports, msgs, nbytes, alive, lost, cut, disagreement)
 
 
 def agreement(nodes: dict[str, Node]) -> float:

@@ -1,0 +1,76 @@
+"""Stage: each head's kinematics, so a camera's pose at any pan/tilt is known without
+recalibrating (the paper recalibrates after every move; we fit the head once).
+
+Every head visits a few joint angles together with the others (one sync write per bus); at each
+the camera is relocalized against the extrinsics map; the poses are fitted by
+:func:`calibrate.head_fit.fit_head`. The heads end back where they started.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from calibrate.head_fit import HeadSample, fit_head
+from calibrate.relocalize import relocalize
+from drivers.dynamixel.head import move_heads
+from drivers.errors import CalibrationError
+from drivers.files import write_json
+from rig.pipeline import stage_extrinsics, stage_intrinsics
+from rig.pipeline.runner import Context
+from rig.pipeline.session import Session
+from rig.progress import progress
+
+log = logging.getLogger("rig.pipeline")
+
+# (pan, tilt) joint offsets visited, degrees: both joints move, none alone at its limit.
+SAMPLES_DEG = [(0, 0), (-12, 0), (12, 0), (0, -8), (0, 8), (-10, 6), (10, -6)]
+
+
+def inputs(options: dict[str, Any]) -> Any:
+    cfg = options["config"]
+    return {"heads": {n: [h.bus, h.pan_id, h.tilt_id, h.pan, h.tilt] for n, h in
+                      cfg.heads.items()}, "samples": SAMPLES_DEG}
+
+
+def run(ctx: Context) -> dict[str, Any]:
+    session: Session = ctx.options["session"]
+    intr = stage_intrinsics.load(ctx.state.folder("intrinsics"))
+    pmap = stage_extrinsics.load_map(ctx.state.folder("extrinsics"))
+    cams = {n: session.head_of(n) for n in session.cameras if session.head_of(n) is not None}
+    start = {n: h.angles() for n, h in cams.items()}
+    samples: dict[str, list[HeadSample]] = {n: [] for n in cams}
+    misses: dict[str, int] = {n: 0 for n in cams}
+    try:
+        for dp, dt in progress(SAMPLES_DEG, "head kinematics", total=len(SAMPLES_DEG)):
+            moves = [(h, start[n][0] + math.radians(dp), start[n][1] + math.radians(dt))
+                     for n, h in cams.items()]
+            measured = move_heads(moves)
+            for (n, _), (pan, tilt) in zip(cams.items(), measured):
+                i = intr[n]
+                try:
+                    R, t, _ = relocalize(session.cameras[n].grab().image, i.K, i.dist, pmap)
+                except CalibrationError:
+                    misses[n] += 1
+                    continue
+                samples[n].append(HeadSample(pan, tilt, R, t))
+    finally:
+        move_heads([(h, *start[n]) for n, h in cams.items()])
+    heads, fits = {}, {}
+    for n, ss in samples.items():
+        head = cams[n].config.name
+        try:
+            kin, fit = fit_head(ss)
+        except CalibrationError as exc:
+            fits[head] = {"camera": n, "fitted": False, "reason": str(exc),
+                          "relocalized": len(ss), "missed": misses[n]}
+            log.warning("head %s: %s", head, exc)
+            continue
+        heads[head] = kin.to_dict()
+        fits[head] = {"camera": n, "fitted": True, "relocalized": len(ss), "missed": misses[n],
+                      **{k: v for k, v in fit.items() if np.isscalar(v)}}
+    write_json(ctx.work / "kinematics.json", {"heads": heads})
+    return {"heads": fits}

@@ -1,0 +1,157 @@
+"""The pipeline's own geometry: the room frame from the floor and measured positions, SLAT
+poses in the room, change-gated marker detection, relocalization, the report's gauge."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+import pytest
+
+from calibrate.extrinsics_file import CameraPose
+from calibrate.relocalize import build_map, relocalize
+from drivers.errors import CalibrationError
+from drivers.kinematics import axis_angle
+from rig.config import CameraConfig
+from rig.pipeline.report import _rotation_gauge
+from rig.pipeline.stage_extrinsics import _to_room, floor_plane
+from rig.pipeline.stage_slat import slat_pose, to_room
+from rig.pipeline.stage_verify import rotation_error_deg
+from track.marker_background import ChangeGatedMarker
+
+
+def _look(centre, target):
+    """World-to-camera R looking from centre at target, image y pointing down."""
+    z = np.asarray(target, float) - centre
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
+
+
+def test_slat_pose_worked_example():
+    # docs/architecture.md: camera at (1, 2, 2.5), yaw 90 deg, tilt 30 deg sees (1, 5, 0.768)
+    # on its optical axis.
+    p = slat_pose(1.0, 2.0, np.radians(90), 2.5, np.radians(30))
+    x = p.R_cam_world @ np.array([1.0, 5.0, 2.5 - 3 * np.tan(np.radians(30))]) + p.t_cam_world
+    assert np.allclose(x[:2] / x[2], 0, atol=1e-12)
+    assert np.allclose(p.centre_world, [1, 2, 2.5])
+    assert np.allclose(p.R_cam_world.T[:, 2], [0, np.cos(np.radians(30)), -0.5])
+
+
+def test_room_frame_from_floor_and_positions():
+    rng = np.random.default_rng(3)
+    centres = np.array([[2.4, 0.2, 2.6], [4.0, 0.2, 2.6], [5.6, 0.2, 2.6]])  # in a row
+    poses = {f"c{i}": CameraPose(_look(c, [c[0], 3.0, 0.0]), None) for i, c in
+             enumerate(centres)}
+    for (n, p), c in zip(poses.items(), centres):
+        p.t_cam_world = -p.R_cam_world @ c
+    floor = np.column_stack([rng.uniform(0, 8, 300), rng.uniform(0, 6, 300), np.zeros(300)])
+    wall = np.column_stack([rng.uniform(0, 8, 80), np.full(80, 6.0), rng.uniform(0, 3, 80)])
+    pts = np.concatenate([floor, wall])
+    # The same rig in an arbitrary relative frame: X_rel = (R X + t) / s.
+    s, R, t = 0.37, axis_angle([0.3, -1, 0.5], 1.1), np.array([0.4, -2.0, 1.0])
+    rel = {n: CameraPose(p.R_cam_world @ R.T, (p.t_cam_world - p.R_cam_world @ R.T @ t) / s)
+           for n, p in poses.items()}
+    pts_rel = ((R @ pts.T).T + t) / s
+    cfg = type("C", (), {"cameras": {n: CameraConfig(n, "sim://x", position_m=c)
+                                     for n, c in zip(poses, centres)}})
+    s2, R2, t2, fit = _to_room(rel, pts_rel, cfg)
+    assert fit["floor_points"] >= 295
+    for n, p in rel.items():
+        c_room = s2 * R2 @ p.centre_world + t2
+        assert np.allclose(c_room, poses[n].centre_world, atol=1e-6)
+        R_room = p.R_cam_world @ R2.T
+        assert rotation_error_deg(R_room, poses[n].R_cam_world) < 1e-4   # arccos near 1
+    floor_room = (s2 * (R2 @ pts_rel[:300].T)).T + t2
+    assert np.abs(floor_room[:, 2]).max() < 1e-6
+
+
+def test_floor_plane_needs_a_floor_below_the_cameras():
+    pts = np.random.default_rng(0).uniform(0, 1, (50, 3)) + [0, 0, 5]
+    with pytest.raises(CalibrationError, match="floor"):
+        floor_plane(pts, np.array([[0, 0, 1.0], [1, 0, 1.0]]))
+
+
+def test_slat_gauge_to_room():
+    rng = np.random.default_rng(1)
+    room = {f"c{i}": rng.uniform(0, 6, 3) for i in range(4)}
+    a = 0.7
+    Rg = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    gauge = {n: {"xy": Rg.T @ (c[:2] - [1.0, 2.0])} for n, c in room.items()}
+    R, t, dyaw = to_room(gauge, room)
+    assert dyaw == pytest.approx(a)
+    for n, c in room.items():
+        assert np.allclose(R @ gauge[n]["xy"] + t, c[:2])
+    assert to_room({"c0": gauge["c0"]}, room) is None
+
+
+def test_change_gated_marker_ignores_static_red():
+    rng = np.random.default_rng(2)
+    bg = rng.integers(60, 120, (120, 160, 3), dtype=np.uint8)
+    cv2.circle(bg, (30, 30), 8, (30, 30, 220), -1)       # a red poster on the wall
+    frames = []
+    for k in range(5):
+        f = bg.copy()
+        cv2.circle(f, (60 + 15 * k, 80), 5, (40, 40, 230), -1)
+        frames.append(f)
+    det = ChangeGatedMarker.from_frames(frames)
+    for k, f in enumerate(frames):
+        uv = det.detect(f)
+        assert uv is not None and np.allclose(uv, [60 + 15 * k, 80], atol=0.5)
+    assert det.detect(bg) is None
+    with pytest.raises(ValueError, match="3 or more"):
+        ChangeGatedMarker.from_frames(frames[:2])
+
+
+def test_relocalize_against_a_textured_plane():
+    from mocks.world.render import render_plane_view
+
+    rng = np.random.default_rng(5)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (600, 800), dtype=np.uint8), (0, 0), 1.2)
+    pitch = 0.005
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    dist = np.array([-0.1, 0.02, 0, 0, 0])
+
+    def view(rvec, centre):
+        R = cv2.Rodrigues(np.asarray(rvec, float))[0]
+        t = -R @ np.asarray(centre, float)
+        return R, t, render_plane_view(tex, pitch, R, t, K, dist, (640, 480), supersample=2)
+
+    R1, t1, img1 = view([0.05, -0.04, 0.0], [2.0, 1.5, -2.5])
+    R2, t2, img2 = view([0.12, 0.06, 0.05], [2.2, 1.4, -2.6])
+    xy = (np.argwhere(rng.random((60, 80)) < 0.5)[:, ::-1] * 10 + 5.0) * pitch
+    X = np.column_stack([xy, np.zeros(len(xy))])
+    uv, _ = cv2.projectPoints(X, cv2.Rodrigues(R1)[0], t1, K, dist)
+    uv = uv.reshape(-1, 2)
+    inside = np.all((uv > 0) & (uv < [639, 479]), axis=1)
+    # The map: every keypoint of view 1 on the plane, with its 3-D point (ray meets z = 0).
+    kp = cv2.SIFT_create(3000).detect(img1, None)
+    kxy = np.array([k.pt for k in kp])
+    n = cv2.undistortPoints(kxy.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+    rays = (R1.T @ np.column_stack([n, np.ones(len(n))]).T).T
+    c1 = -R1.T @ t1
+    Xk = c1 + rays * (-c1[2] / rays[:, 2])[:, None]
+    pmap = build_map(Xk, [(img1, np.arange(len(Xk)), kxy)])
+    assert len(pmap.xyz_world) > 500 and inside.any()
+    R, t, st = relocalize(img2, K, dist, pmap)
+    assert rotation_error_deg(R, R2) < 0.02
+    assert np.linalg.norm(-R.T @ t - (-R2.T @ t2)) < 0.005
+    assert st["rms_px"] < 0.5
+    with pytest.raises(CalibrationError):
+        relocalize(np.zeros((480, 640), np.uint8), K, dist, pmap)
+
+
+def test_rotation_gauge_recovers_rig_rotation():
+    rng = np.random.default_rng(4)
+    G = axis_angle(rng.normal(size=3), 0.8)
+    true = [axis_angle(rng.normal(size=3), rng.uniform(0, 3)) for _ in range(5)]
+    est = [R @ G.T for R in true]        # the same cameras seen from a rotated world
+    assert np.allclose(_rotation_gauge(est, true), G, atol=1e-9)
+
+
+def test_camera_config_is_frozen_dataclass():
+    c = CameraConfig("c", "sim://x")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.url = "y"

@@ -1,0 +1,55 @@
+"""Marker detection gated by change against a static background.
+
+A colour threshold alone also fires on anything in the room that has the marker's colour (a
+red poster, a red pattern in a texture). The cameras are static while the marker is tracked, so
+the per-pixel median of frames spread over the run is the empty room: only pixels that differ
+from it (the marker, people) are searched for the marker's colour.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from track.marker import MarkerSpec, detect_marker
+
+__all__ = ["ChangeGatedMarker"]
+
+RED = MarkerSpec()
+
+
+class ChangeGatedMarker:
+    """``detect(image)`` as :func:`track.marker.detect_marker`, on changed pixels only.
+
+    Parameters
+    ----------
+    background : (H, W, 3) uint8 BGR, the empty scene.
+    spec : the marker's colour.
+    min_change : grey-level difference (any channel) that counts as change.
+    """
+
+    def __init__(self, background: np.ndarray, spec: MarkerSpec = RED, *,
+                 min_change: int = 30) -> None:
+        self.background = np.asarray(background, np.uint8)
+        self.spec = spec
+        self.min_change = min_change
+
+    @classmethod
+    def from_frames(cls, frames: Sequence[np.ndarray], spec: MarkerSpec = RED,
+                    **kw) -> ChangeGatedMarker:
+        """The background is the per-pixel median of ``frames`` (3 or more, the marker in a
+        different place in most of them)."""
+        if len(frames) < 3:
+            raise ValueError(f"a background needs 3 or more frames, got {len(frames)}")
+        return cls(np.median(np.stack(frames), axis=0).astype(np.uint8), spec, **kw)
+
+    def detect(self, image: np.ndarray) -> np.ndarray | None:
+        """Pixel (2,) of the marker's centre, or None."""
+        if image.shape != self.background.shape:
+            raise ValueError(f"frame {image.shape} does not match the background "
+                             f"{self.background.shape}")
+        diff = cv2.absdiff(image, self.background).max(axis=2)
+        changed = cv2.dilate((diff > self.min_change).astype(np.uint8), np.ones((3, 3), np.uint8))
+        return detect_marker(image * changed[:, :, None], self.spec)
