@@ -1,6 +1,6 @@
 """Coverage planning benchmark: exactness on the paper's settings, quality and bounds at scale.
 
-Run:  .venv/bin/python bench/coverage.py [--quick] [--json out/bench_coverage.json]
+Run:  .venv/bin/python bench/coverage.py [--quick] [--only office,hall] [--json FILE]
 
 Sections (numbers go to docs/benchmarks/coverage.md):
 1. the paper's Table 2 settings: compact MILP (proven optimal) vs the paper's product-variable
@@ -135,7 +135,7 @@ def best_known(T, runs: list[tuple[float, int]], init=None) -> float:
 
 
 def section_large(name: str, inst: CoverageInstance, limit_s: float, long_runs, milp_s: float,
-                  lp_s: float) -> dict:
+                  lp_s: float, long_bound_s: float = 0.0) -> dict:
     plan = run_plan(inst, limit_s)
     log(name, "plan", json.dumps(plan))
     T = build_table(inst)
@@ -152,6 +152,10 @@ def section_large(name: str, inst: CoverageInstance, limit_s: float, long_runs, 
         t0 = time.monotonic()
         lp = lp_bound(T, lp_s)
         row["lp"] = {"seconds": time.monotonic() - t0, "bound": None if lp is None else lp / tw}
+    if long_bound_s > 0:
+        b, _, st = lagrangian_bound(T, long_bound_s, lower=best)
+        row["long_lagrangian"] = {"seconds": long_bound_s, "iterations": st["iterations"],
+                                  "bound": b / tw}
     log(name, json.dumps({k: v for k, v in row.items() if k != "plan"}))
     return row
 
@@ -215,17 +219,34 @@ def main() -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="short reference runs (smoke test)")
     ap.add_argument("--json", default="out/bench_coverage.json")
+    ap.add_argument("--no-reference", action="store_true",
+                    help="skip the slow reference runs (HiGHS MILP/LP, long bound)")
+    ap.add_argument("--only", help="comma-separated sections: table2,office,hall,office_m2,"
+                                   "obstacles,integrality")
     args = ap.parse_args()
     q = args.quick
     res: dict = {"started": time.strftime("%Y-%m-%d %H:%M:%S")}
-    res["table2"] = section_table2(5.0 if q else 60.0)
-    res["office"] = section_large("office", S.office(), 30.0,
-                                  [(10, 1)] if q else [(120, 1)],
-                                  0 if q else 120.0, 0 if q else 300.0)
-    res["hall"] = section_large("hall", S.hall(), 60.0, [(20, 1)] if q else [(180, 1)], 0, 0)
-    res["office_m2"] = section_m2(30.0, [(10, 1)] if q else [(120, 1)])
-    res["obstacles"] = section_obstacles(3.0 if q else 10.0)
-    res["integrality"] = section_integrality(30.0 if q else 300.0)
+    only = set(args.only.split(",")) if args.only else None
+
+    def want(name: str) -> bool:
+        return only is None or name in only
+
+    if want("table2"):
+        res["table2"] = section_table2(5.0 if q else 60.0)
+    ref = not (q or args.no_reference)
+    if want("office"):
+        res["office"] = section_large("office", S.office(), 30.0,
+                                      [(10, 1)] if q else [(120, 1)],
+                                      120.0 if ref else 0, 300.0 if ref else 0)
+    if want("hall"):
+        res["hall"] = section_large("hall", S.hall(), 60.0, [(20, 1)] if q else [(180, 1)],
+                                    0, 0, 240.0 if ref else 0)
+    if want("office_m2"):
+        res["office_m2"] = section_m2(30.0, [(10, 1)] if q else [(120, 1)])
+    if want("obstacles"):
+        res["obstacles"] = section_obstacles(3.0 if q else 10.0)
+    if want("integrality"):
+        res["integrality"] = section_integrality(30.0 if q else 300.0)
     write_json(args.json, res)
     log("wrote", args.json)
     return 0

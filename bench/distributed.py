@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import json
 import sys
 import time
 from dataclasses import replace
@@ -58,18 +59,14 @@ def _vs_central(doc, central) -> dict[str, tuple[float, float]]:
     return out
 
 
-def headline(sc, truth, central, epochs, loss, skip_zenoh):
-    rows = {}
-    for mode in ("inprocess",) if skip_zenoh else ("inprocess", "processes"):
-        t0 = time.perf_counter()
-        doc = run_distributed(sc, loss=loss, epochs=epochs, clique_size=K, mode=mode,
-                              progress=False, seed=0)
-        rows[mode] = {"seconds": time.perf_counter() - t0, "vs_central": _vs_central(doc, central),
-                      "truth": errors(_poses(doc), central.gauge, truth),
-                      "traffic": {k: doc["distributed"][k] for k in (
-                          "messages_per_step_per_node", "bytes_per_step_per_node", "per_node",
-                          "lost")}}
-    return rows
+def headline(sc, truth, central, epochs, loss, mode):
+    t0 = time.perf_counter()
+    doc = run_distributed(sc, loss=loss, epochs=epochs, clique_size=K, mode=mode,
+                          progress=False, seed=0)
+    return {"seconds": time.perf_counter() - t0, "vs_central": _vs_central(doc, central),
+            "truth": errors(_poses(doc), central.gauge, truth),
+            "traffic": {k: doc["distributed"][k] for k in (
+                "messages_per_step_per_node", "bytes_per_step_per_node", "per_node", "lost")}}
 
 
 def fig6b(sc, truth, central, losses, epochs_list):
@@ -158,147 +155,179 @@ def main() -> int:
     ap.add_argument("--skip-zenoh", action="store_true", help="no multi-process run")
     ap.add_argument("--steps", type=int, default=None, help="keep only the first N steps "
                     "(a smoke test of this script)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="redraw the report from OUT/distributed_results.json")
     args = ap.parse_args()
     out = Path(args.out)
+    path = out / "distributed_results.json"
+    if args.report_only:
+        R = json.loads(path.read_text())
+        _report(out, R)
+        return 0
     laps = 1 if args.quick else 2
     sc, truth = _first_steps(*synth.tower(seed=0, laps=laps), args.steps)
     sweep_sc, sweep_truth = _first_steps(*synth.tower(seed=0, laps=1), args.steps)
-    epochs_list = [1, 2, 4, 8, 20] if args.quick else [1, 2, 4, 6, 8, 12, 16, 20]
+    epochs_list = [1, 2, 4, 8, 16] if args.quick else [1, 2, 4, 8, 12, 20]
+    cmd = (f".venv/bin/python bench/distributed.py{' --quick' if args.quick else ''}"
+           f"{' --skip-zenoh' if args.skip_zenoh else ''}"
+           f"{f' --steps {args.steps}' if args.steps else ''}")
+    R: dict = {"command": cmd, "cameras": len(sc.cameras), "steps": sc.steps,
+               "observations": int(sc.t.size), "sweep_steps": sweep_sc.steps,
+               "epochs_list": epochs_list}
+
+    def save(part: str) -> None:
+        write_json(path, R)
+        print(f"  ({part} saved)", flush=True)
+
     t0 = time.perf_counter()
     central = run_bk(sc, clique_size=K)
-    central_s = time.perf_counter() - t0
-    e_central = errors(central.poses, central.gauge, truth)
-    print(f"tower: {len(sc.cameras)} cameras, {sc.steps} steps, {sc.t.size} observations; "
-          f"centralised BK (K={K}) {central_s:.1f} s, RMS {e_central['rms_m'] * 100:.2f} cm",
-          flush=True)
-    print("1. 30 % loss, 20 epochs", flush=True)
-    head = headline(sc, truth, central, 20, 0.3, args.skip_zenoh)
-    for mode, r in head.items():
-        print(f"  {mode}: max vs central {max(v[0] for v in r['vs_central'].values()) * 100:.2f}"
-              f" cm in {r['seconds']:.0f} s", flush=True)
-    print("1b. no loss, 20 epochs (traffic baseline)", flush=True)
-    base = run_distributed(sc, loss=0.0, epochs=20, clique_size=K, mode="inprocess",
-                           progress=False)
+    R["central"] = {"seconds": time.perf_counter() - t0,
+                    **errors(central.poses, central.gauge, truth)}
+    print(f"tower: {R['cameras']} cameras, {sc.steps} steps, {sc.t.size} observations; "
+          f"centralised BK (K={K}) {R['central']['seconds']:.1f} s, RMS "
+          f"{R['central']['rms_m'] * 100:.2f} cm", flush=True)
+    print("1. 30 % loss, 20 epochs, in process", flush=True)
+    R["headline"] = {"inprocess": headline(sc, truth, central, 20, 0.3, "inprocess")}
+    save("headline")
+    print("3. node killed mid-run", flush=True)
+    R["killed"] = killed(sc, truth, central, 20, 0.3)
+    save("killed")
+    print("4. partition and heal", flush=True)
+    R["partition"] = partition(sc, 20, 0.3)
+    save("partition")
     print("2. Fig. 6b sweep (tower, one lap)", flush=True)
     central_sweep = run_bk(sweep_sc, clique_size=K)
-    e_sweep = errors(central_sweep.poses, central_sweep.gauge, sweep_truth)
-    sweep = fig6b(sweep_sc, sweep_truth, central_sweep, [0.0, 0.1, 0.3, 0.5], epochs_list)
-    print("3. node killed mid-run", flush=True)
-    kill = killed(sc, truth, central, 20, 0.3)
-    print("4. partition and heal", flush=True)
-    part = partition(sc, 20, 0.3)
+    R["sweep_central"] = errors(central_sweep.poses, central_sweep.gauge, sweep_truth)
+    R["sweep"] = {f"{lo}:{E}": v for (lo, E), v in fig6b(
+        sweep_sc, sweep_truth, central_sweep, [0.0, 0.1, 0.3, 0.5], epochs_list).items()}
+    save("sweep")
+    if not args.skip_zenoh:
+        print("1b. 30 % loss, 20 epochs, one process per camera over Zenoh", flush=True)
+        R["headline"]["processes"] = headline(sc, truth, central, 20, 0.3, "processes")
+        save("zenoh")
+    _report(out, R)
+    return 0
 
+
+def _report(out: Path, R: dict) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for loss in (0.0, 0.1, 0.3, 0.5):
-        ax.plot(epochs_list, [sweep[(loss, E)]["rms_m"] * 100 for E in epochs_list], "o-",
-                label=f"{loss:.0%} loss")
-    ax.axhline(e_sweep["rms_m"] * 100, color="k", ls="--", label="centralised BK")
-    ax.set_xlabel("epochs per time step")
-    ax.set_ylabel("RMS camera position error (cm)")
-    ax.set_yscale("log")
-    ax.set_title(f"tower, K={K} (cf. paper Fig. 6b)")
-    ax.legend()
-    write_bytes(out / "distributed_fig6b.png", _png(fig))
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.semilogy(part["steps"], np.maximum(part["disagreement"], 1e-16))
-    ax.axvspan(part["start"], part["heal"], color="orange", alpha=0.3, label="partitioned")
-    ax.set_xlabel("time step")
-    ax.set_ylabel("max disagreement between copies")
-    ax.legend()
-    write_bytes(out / "distributed_partition.png", _png(fig))
-    plt.close(fig)
-
-    write_json(out / "distributed_results.json", {
-        "central": {"seconds": central_s, **e_central}, "headline": head,
-        "sweep": {f"{k[0]}:{k[1]}": v for k, v in sweep.items()}, "sweep_central": e_sweep,
-        "killed": kill, "partition": part,
-        "no_loss_traffic": {k: base["distributed"][k] for k in (
-            "messages_per_step_per_node", "bytes_per_step_per_node")}})
-    write_text(out / "distributed.md", _markdown(sc, central_s, e_central, head, base, sweep,
-                                                 e_sweep, epochs_list, kill, part, args))
+    losses = (0.0, 0.1, 0.3, 0.5)
+    if "sweep" in R:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for lo in losses:
+            ax.plot(R["epochs_list"], [R["sweep"][f"{lo}:{E}"]["rms_m"] * 100
+                                       for E in R["epochs_list"]], "o-", label=f"{lo:.0%} loss")
+        ax.axhline(R["sweep_central"]["rms_m"] * 100, color="k", ls="--",
+                   label="centralised BK")
+        ax.set_xlabel("epochs per time step")
+        ax.set_ylabel("RMS camera position error (cm)")
+        ax.set_yscale("log")
+        ax.set_title(f"tower, K={K} (cf. paper Fig. 6b)")
+        ax.legend()
+        write_bytes(out / "distributed_fig6b.png", _png(fig))
+        plt.close(fig)
+    if "partition" in R:
+        part = R["partition"]
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.semilogy(part["steps"], np.maximum(part["disagreement"], 1e-16))
+        ax.axvspan(part["start"], part["heal"], color="orange", alpha=0.3, label="partitioned")
+        ax.set_xlabel("time step")
+        ax.set_ylabel("max disagreement between copies")
+        ax.legend()
+        write_bytes(out / "distributed_partition.png", _png(fig))
+        plt.close(fig)
+    write_text(out / "distributed.md", _markdown(R))
     print(f"wrote {out / 'distributed.md'}")
-    return 0
 
 
-def _markdown(sc, central_s, e_central, head, base, sweep, e_sweep, epochs_list, kill, part,
-              args) -> str:
+def _markdown(R: dict) -> str:
+    c = R["central"]
     L = ["# Distributed SLAT benchmark", "",
-         f"Command: `.venv/bin/python bench/distributed.py{' --quick' if args.quick else ''}"
-         f"{' --skip-zenoh' if args.skip_zenoh else ''}"
-         f"{f' --steps {args.steps}' if args.steps else ''}` "
-         f"(tower layout, `track.synth.tower(seed=0)`: {len(sc.cameras)} cameras, {sc.steps} "
-         f"steps, {sc.t.size} observations; BK cliques of K={K} cameras, the centralised "
-         "filter's `junction_tree_for`). Measured on the shared 2-core machine while other "
-         "jobs ran: times are indicative only.", "",
-         f"Centralised BK (`run_bk`, K={K}): {central_s:.1f} s, camera RMS against the truth "
-         f"{e_central['rms_m'] * 100:.2f} cm.", "",
+         f"Command: `{R['command']}` (tower layout, `track.synth.tower(seed=0)`: {R['cameras']} "
+         f"cameras, {R['steps']} steps, {R['observations']} observations; BK cliques of "
+         f"K={K} cameras, the centralised filter's `junction_tree_for`; the sweep uses one lap, "
+         f"{R['sweep_steps']} steps). Measured on the shared 2-core machine while other jobs "
+         "ran: times are indicative only.", "",
+         f"Centralised BK (`run_bk`, K={K}): {c['seconds']:.1f} s, camera RMS against the truth "
+         f"{c['rms_m'] * 100:.2f} cm.", "",
          "## 1. 30 % loss, 20 epochs per step: distance to the centralised BK result", ""]
-    cams = sorted(next(iter(head.values()))["vs_central"])
-    L.append("| camera | " + " | ".join(f"{m}: position (mm) / yaw (mrad)" for m in head) + " |")
-    L.append("|---|" + "---|" * len(head))
-    for n in cams:
-        L.append(f"| {n} | " + " | ".join(
-            f"{r['vs_central'][n][0] * 1000:.2f} / {r['vs_central'][n][1] * 1000:.2f}"
-            if n in r["vs_central"] else "-" for r in head.values()) + " |")
-    for m, r in head.items():
-        mx = max(v[0] for v in r["vs_central"].values())
-        L.append("")
-        L.append(f"* {m}: largest distance {mx * 1000:.2f} mm "
-                 f"({'within' if mx < 0.01 else 'NOT within'} 1 cm); RMS against the truth "
-                 f"{r['truth']['rms_m'] * 100:.2f} cm; {r['seconds']:.0f} s wall; "
-                 f"{r['traffic']['lost']} messages lost.")
-    L += ["", "## 2. Error against epochs per step (paper Fig. 6b; tower, one lap)", "",
-          f"Camera position RMS against the truth (cm); centralised BK: "
-          f"{e_sweep['rms_m'] * 100:.2f} cm. In brackets: the largest distance of any camera "
-          "to the centralised BK result (cm).", "",
-          "| epochs | " + " | ".join(f"{lo:.0%} loss" for lo in (0.0, 0.1, 0.3, 0.5)) + " |",
-          "|---|---|---|---|---|"]
-    for E in epochs_list:
-        L.append(f"| {E} | " + " | ".join(
-            f"{sweep[(lo, E)]['rms_m'] * 100:.2f} ({sweep[(lo, E)]['max_vs_central_m'] * 100:.2f})"
-            for lo in (0.0, 0.1, 0.3, 0.5)) + " |")
-    L += ["", "![Fig. 6b](distributed_fig6b.png)", "",
-          "## 3. A node killed mid-run (30 % loss, 20 epochs)", "",
-          f"`{kill['victim']}` (holder of the middle clique) is killed at step "
-          f"{kill['at_step']} (its node object and inbox are dropped, as a SIGKILL would); "
-          f"nodes reporting: {kill['nodes_before']} before, "
-          f"{kill['nodes_after']} after. The survivors' tree is bridged around the dead clique "
-          f"and they keep estimating: every survivor's object track moves "
-          f"{min(kill['object_track_span_after_m'].values()):.1f} m or more after the kill; "
-          f"survivors' camera RMS against the truth "
-          f"{kill['survivors_truth']['rms_m'] * 100:.2f} cm; largest distance of a survivor to "
-          f"the centralised BK result (which saw every observation) "
-          f"{max(v[0] for v in kill['survivors_vs_central'].values()) * 100:.2f} cm; final "
-          f"disagreement between copies {kill['final_disagreement']:.1e}.", "",
-          "## 4. A partition healed (30 % loss, 20 epochs)", "",
-          f"Nodes {', '.join(part['side'])} are cut off from the rest from step {part['start']} "
-          f"to {part['heal']}. Largest disagreement between clique copies during the partition: "
-          f"{part['max_during']:.3f}; after the heal the copies agree again (< 1e-6) after "
-          f"{part['steps_to_agree']} step(s) and stay so (largest afterwards "
-          f"{part['max_after_agree']:.1e}).", "",
-          "![partition](distributed_partition.png)", "",
-          "## 5. Messages and bytes per time step per node", "",
-          "| run | messages / step / node | bytes / step / node |", "|---|---|---|",
-          f"| no loss, 20 epochs | {base['distributed']['messages_per_step_per_node']:.1f} | "
-          f"{base['distributed']['bytes_per_step_per_node']:.0f} |"]
-    for m, r in head.items():
-        L.append(f"| 30 % loss, 20 epochs ({m}) | "
-                 f"{r['traffic']['messages_per_step_per_node']:.1f} | "
-                 f"{r['traffic']['bytes_per_step_per_node']:.0f} |")
-    L += ["", "Per node (30 % loss, 20 epochs, in process):", "",
-          "| node | messages / step | bytes / step |", "|---|---|---|"]
-    for n, v in head["inprocess"]["traffic"]["per_node"].items():
-        L.append(f"| {n} | {v['messages_per_step']:.1f} | {v['bytes_per_step']:.0f} |")
-    L += ["", "Messages are JSON with base64 float64 arrays (a separator Gaussian over M and up "
-          "to K-1 camera blocks); an edge whose content did not change costs one "
-          "acknowledgement, then nothing.", ""]
-    return "\n".join(L)
+    head = R.get("headline", {})
+    if head:
+        cams = sorted(next(iter(head.values()))["vs_central"])
+        L.append("| camera | " + " | ".join(f"{m}: position (mm) / yaw (mrad)" for m in head)
+                 + " |")
+        L.append("|---|" + "---|" * len(head))
+        for n in cams:
+            L.append(f"| {n} | " + " | ".join(
+                f"{r['vs_central'][n][0] * 1000:.2f} / {r['vs_central'][n][1] * 1000:.2f}"
+                if n in r["vs_central"] else "-" for r in head.values()) + " |")
+        for m, r in head.items():
+            mx = max(v[0] for v in r["vs_central"].values())
+            L += ["", f"* {m}: largest distance {mx * 1000:.2f} mm "
+                  f"({'within' if mx < 0.01 else 'NOT within'} 1 cm); RMS against the truth "
+                  f"{r['truth']['rms_m'] * 100:.2f} cm; {r['seconds']:.0f} s wall; "
+                  f"{r['traffic']['lost']} messages lost."]
+        if "processes" not in head:
+            L += ["", "(The multi-process Zenoh run was not part of this invocation.)"]
+    if "sweep" in R:
+        E_list = R["epochs_list"]
+        L += ["", "## 2. Error against epochs per step (paper Fig. 6b; tower, one lap)", "",
+              f"Camera position RMS against the truth (cm); centralised BK: "
+              f"{R['sweep_central']['rms_m'] * 100:.2f} cm. In brackets: the largest distance of "
+              "any camera to the centralised BK result (cm), then messages / step / node.", "",
+              "| epochs | " + " | ".join(f"{lo:.0%} loss" for lo in (0.0, 0.1, 0.3, 0.5))
+              + " |", "|---|---|---|---|---|"]
+        for E in E_list:
+            cells = []
+            for lo in (0.0, 0.1, 0.3, 0.5):
+                v = R["sweep"][f"{lo}:{E}"]
+                cells.append(f"{v['rms_m'] * 100:.2f} ({v['max_vs_central_m'] * 100:.2f}; "
+                             f"{v['messages']:.1f})")
+            L.append(f"| {E} | " + " | ".join(cells) + " |")
+        L += ["", "![Fig. 6b](distributed_fig6b.png)"]
+    if "killed" in R:
+        kill = R["killed"]
+        L += ["", "## 3. A node killed mid-run (30 % loss, 20 epochs)", "",
+              f"`{kill['victim']}` (holder of the middle clique) is killed at step "
+              f"{kill['at_step']} (its node object and inbox are dropped, as a SIGKILL would); "
+              f"nodes reporting: {kill['nodes_before']} before, {kill['nodes_after']} after. "
+              "The survivors' tree is bridged around the dead clique and they keep estimating: "
+              f"every survivor's object track moves "
+              f"{min(kill['object_track_span_after_m'].values()):.1f} m or more after the kill; "
+              f"survivors' camera RMS against the truth "
+              f"{kill['survivors_truth']['rms_m'] * 100:.2f} cm; largest distance of a survivor "
+              "to the centralised BK result (which saw every observation) "
+              f"{max(v[0] for v in kill['survivors_vs_central'].values()) * 100:.2f} cm; final "
+              f"disagreement between copies {kill['final_disagreement']:.1e}."]
+    if "partition" in R:
+        part = R["partition"]
+        L += ["", "## 4. A partition healed (30 % loss, 20 epochs)", "",
+              f"Nodes {', '.join(part['side'])} are cut off from the rest from step "
+              f"{part['start']} to {part['heal']}. Largest disagreement between clique copies "
+              f"during the partition: {part['max_during']:.3f}; after the heal the copies agree "
+              f"again (< 1e-6) after {part['steps_to_agree']} step(s) and stay so (largest "
+              f"afterwards {part['max_after_agree']:.1e}).", "",
+              "![partition](distributed_partition.png)"]
+    if head:
+        L += ["", "## 5. Messages and bytes per time step per node", "",
+              "| run | messages / step / node | bytes / step / node |", "|---|---|---|"]
+        for m, r in head.items():
+            L.append(f"| 30 % loss, 20 epochs ({m}) | "
+                     f"{r['traffic']['messages_per_step_per_node']:.1f} | "
+                     f"{r['traffic']['bytes_per_step_per_node']:.0f} |")
+        L += ["", "Per node (30 % loss, 20 epochs, in process):", "",
+              "| node | messages / step | bytes / step |", "|---|---|---|"]
+        for n, v in head["inprocess"]["traffic"]["per_node"].items():
+            L.append(f"| {n} | {v['messages_per_step']:.1f} | {v['bytes_per_step']:.0f} |")
+        L += ["", "Messages are JSON with base64 float64 arrays (a separator Gaussian over M and "
+              "up to K-1 camera blocks); an edge whose content did not change costs one "
+              "acknowledgement, then nothing. Messages per step for other loss rates and epoch "
+              "counts are in the sweep table."]
+    return "\n".join(L) + "\n"
 
 
 if __name__ == "__main__":

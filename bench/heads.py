@@ -71,11 +71,17 @@ def run_one(n_heads: int, baud: int, seconds: float, pty: bool) -> dict:
         packets, nbytes = min(counts)
         k, t0, c0 = 0, time.perf_counter(), time.process_time()
         retries0 = bus.stats.retries
+        durations = []
         while time.perf_counter() - t0 < seconds:
+            t = time.perf_counter()
             control_cycle(goals(k))
+            durations.append(time.perf_counter() - t)
             k += 1
         rate = k / (time.perf_counter() - t0)
         cpu_us = (time.process_time() - c0) / k * 1e6
+        durations.sort()
+        median_hz = 1.0 / durations[len(durations) // 2]
+        p10_hz = 1.0 / durations[len(durations) // 10]   # the fastest tenth: when not preempted
         min_packets, min_bytes = protocol_minimum(2 * n_heads)
         wire_hz = baud / (10.0 * min_bytes)
         # the full move API for reference: one arrival (sync write + polls of moving+position)
@@ -85,7 +91,8 @@ def run_one(n_heads: int, baud: int, seconds: float, pty: bool) -> dict:
         return {"heads": n_heads, "baud": baud, "transport": "pty" if pty else "in-process",
                 "packets": packets, "min_packets": min_packets, "bytes": nbytes,
                 "min_bytes": min_bytes, "cycles_per_s": rate, "wire_limit_hz": wire_hz,
-                "fraction": rate / wire_hz, "cpu_us": cpu_us,
+                "fraction": rate / wire_hz, "cpu_us": cpu_us, "median_hz": median_hz,
+                "p10_hz": p10_hz,
                 "retries": bus.stats.retries - retries0, "move_s": move_s}
     finally:
         for h in heads:
@@ -93,6 +100,34 @@ def run_one(n_heads: int, baud: int, seconds: float, pty: bool) -> dict:
         bus.close()
         if server:
             server.close()
+
+
+def software_cost_us(n_heads: int, cycles: int) -> tuple[float, float]:
+    """(driver + SDK, simulator) thread-CPU us per cycle, without byte timing."""
+    ids = ",".join(str(i) for i in range(1, 2 * n_heads + 1))
+    heads = make_heads(n_heads, f"dxlsim://?ids={ids}&name=cost-{n_heads}&baud=1000000"
+                                "&return_delay_us=0&timing=0")
+    bus = heads[0].bus
+    sim = bus.port.bus          # the simulated servos behind the dxlsim:// port
+    spent = [0.0]
+    original = sim.handle
+
+    def timed(data, baud=None):
+        t = time.thread_time()
+        try:
+            return original(data, baud)
+        finally:
+            spent[0] += time.thread_time() - t
+    sim.handle = timed
+    goals = [(h, 0.1, -0.1) for h in heads]
+    for _ in range(20):
+        control_cycle(goals)
+    spent[0], c0 = 0.0, time.thread_time()
+    for _ in range(cycles):
+        control_cycle(goals)
+    total = (time.thread_time() - c0) / cycles * 1e6
+    bus.close()
+    return total - spent[0] / cycles * 1e6, spent[0] / cycles * 1e6
 
 
 def main() -> None:
@@ -116,13 +151,21 @@ def main() -> None:
     print(file=sys.stderr)
     print(f"load average at start: {load} (2 cores)")
     print("| heads | baud | transport | packets/cycle (min) | bytes/cycle (min) | cycles/s | "
-          "wire limit Hz | of limit | CPU us/cycle | retries | 0.2 rad move s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "wire limit Hz | of limit | median cycle Hz | fastest 10 % Hz | CPU us/cycle | retries | "
+          "0.2 rad move s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['heads']} | {r['baud']} | {r['transport']} | {r['packets']} "
               f"({r['min_packets']}) | {r['bytes']} ({r['min_bytes']}) | "
               f"{r['cycles_per_s']:.1f} | {r['wire_limit_hz']:.1f} | {100 * r['fraction']:.1f} % "
-              f"| {r['cpu_us']:.0f} | {r['retries']} | {r['move_s']:.3f} |")
+              f"| {r['median_hz']:.1f} | {r['p10_hz']:.1f} | {r['cpu_us']:.0f} | {r['retries']} "
+              f"| {r['move_s']:.3f} |")
+    print()
+    print("| heads | driver + SDK CPU us/cycle | simulator CPU us/cycle | 1 Mbps line time us |")
+    print("|---|---|---|---|")
+    for n in (1, 4, 16):
+        drv, sim = software_cost_us(n, 1000 if n < 16 else 300)
+        print(f"| {n} | {drv:.0f} | {sim:.0f} | {protocol_minimum(2 * n)[1] * 10} |")
 
 
 if __name__ == "__main__":

@@ -69,7 +69,7 @@ def bench_plane(width: int, height: int, ss: int, frames: int) -> dict:
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
     for k in range(frames):
-        render_plane_view(tex, 0.001, R, t + [0.001 * k, 0, 0], K, dist, (width, height),
+        render_plane_view(tex, 0.001, R, t + np.array([0.001 * k, 0, 0]), K, dist, (width, height),
                           supersample=ss, noise_std=1.0, blur_px=0.7, seed=k)
     dt = (time.perf_counter() - t0) / frames
     return {"size": f"{width}x{height}", "supersample": ss, "first_frame_s": first,

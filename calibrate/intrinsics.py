@@ -370,13 +370,13 @@ class LiveCalibration:
         elif self._useful(view):
             self.views.append(view)
             self._since += 1
-        if self._since:
-            if len(self.views) >= 3 and (self._since >= self.resolve_every or self.result is None):
-                self._since = 0
-                try:
-                    self.result = calibrate_views(self.views, self.image_size, k3=False)
-                except CalibrationError:
-                    self.result = None
+        due = self._since >= self.resolve_every or (self._since and self.result is None)
+        if len(self.views) >= 3 and due:
+            self._since = 0
+            try:
+                self.result = calibrate_views(self.views, self.image_size, k3=False)
+            except CalibrationError:
+                self.result = None
         return self.status()
 
     def _same_pose(self, view: View) -> int | None:

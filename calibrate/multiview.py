@@ -5,10 +5,30 @@ Poses are OpenCV's world-to-camera ``R`` (3, 3), ``t`` (3,): ``x_cam = R @ X + t
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-__all__ = ["align_similarity", "centre", "compose_similarity", "gauge_errors",
-           "relative_pose", "rotation_angle_deg", "triangulate"]
+__all__ = ["align_similarity", "centre", "compose_similarity", "essential_ransac",
+           "gauge_errors", "relative_pose", "rotation_angle_deg", "triangulate"]
+
+
+def essential_ransac(xa: np.ndarray, xb: np.ndarray, thresh_n: float
+                     ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Essential matrix (3, 3) and inlier mask (N,) from normalised points, or None.
+
+    OpenCV's five-point solver raises on degenerate samples (a polynomial with a vanishing
+    leading coefficient); such a pair simply has no verified geometry.
+    """
+    if len(xa) < 5:
+        return None
+    try:
+        E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.9999,
+                                       threshold=thresh_n)
+    except cv2.error:
+        return None
+    if E is None or mask is None or E.shape[0] < 3:
+        return None
+    return E[:3], mask.ravel() > 0
 
 
 def centre(R: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -89,23 +89,33 @@ class PatternDetector:
     """Detects one :class:`~calibrate.pattern.Pattern` in frames (build once, call many times)."""
 
     def __init__(self, pattern: Pattern, db: PatternDB | None = None, *,
-                 coarse_levels: tuple[int, ...] = (2, 3), coarse_features: int = 600,
+                 coarse_levels: tuple[int, ...] = (2, 3), coarse_features: int = 400,
                  ratio: float = 0.8, grid_px: float = 16.0, half_window: int = 5,
-                 max_field_px: float = 0.3, max_points: int = 350) -> None:
+                 max_field_px: float = 0.3, max_points: int = 350, sift_octave: int = 1,
+                 iterations: int = 8, fine_levels: tuple[int, ...] = (1,),
+                 converge_px: float = 1e-2) -> None:
         self.pattern = pattern
         self.db = db if db is not None else load_db(pattern)
-        sel = np.isin(self.db.level, coarse_levels)
-        self._xy = self.db.xy[sel].astype(np.float64)
-        self._desc = np.ascontiguousarray(self.db.desc[sel], np.float32)
-        self._matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 48})
-        self._matcher.add([self._desc])
-        self._matcher.train()
+        # Matching stages: the coarse levels first (most views, small database); a screen
+        # close to the camera shows finer texture, so if they fail the finer level is tried.
+        self._stages = []
+        for levels in (coarse_levels, fine_levels):
+            sel = np.isin(self.db.level, levels)
+            if not sel.any():
+                continue
+            matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 48})
+            matcher.add([np.ascontiguousarray(self.db.desc[sel], np.float32)])
+            matcher.train()
+            self._stages.append((self.db.xy[sel].astype(np.float64), matcher))
         self._sift = cv2.SIFT_create(nfeatures=coarse_features)
         self.ratio = ratio
         self.grid_px = grid_px
         self.half_window = half_window
         self.max_field_px = max_field_px
         self.max_points = max_points
+        self.sift_octave = sift_octave
+        self.iterations = iterations
+        self.converge_px = converge_px
         self.pyramid = PatternPyramid(pattern.image)
 
     def detect(self, frame: np.ndarray) -> PatternDetection:
@@ -114,7 +124,9 @@ class PatternDetector:
         grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         if grey.dtype != np.uint8:
             grey = np.clip(grey, 0, 255).astype(np.uint8)
-        small = cv2.pyrDown(grey)
+        small = grey
+        for _ in range(self.sift_octave):
+            small = cv2.pyrDown(small)
         kps, desc = self._sift.detectAndCompute(small, None)
         times = {"sift_s": _clock() - t0}
         empty = PatternDetection(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 3)), None, 0,
@@ -122,39 +134,23 @@ class PatternDetector:
         if desc is None or len(kps) < 8:
             return empty
         t1 = _clock()
-        pairs = self._matcher.knnMatch(desc.astype(np.float32), k=2)
-        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < self.ratio * p[1].distance]
+        coarse = None
+        for xy, matcher in self._stages:
+            coarse = self._coarse(kps, desc, xy, matcher)
+            if coarse is not None:
+                break
         times["match_s"] = _clock() - t1
-        if len(good) < 12:
+        if coarse is None:
             return empty
-        img_pts = np.array([kps[m.queryIdx].pt for m in good], np.float64) * 2.0
-        pat_pts = self._xy[[m.trainIdx for m in good]]
-        t2 = _clock()
-        H, mask = cv2.findHomography(pat_pts, img_pts, cv2.USAC_MAGSAC, 15.0, maxIters=2000,
-                                     confidence=0.999)
-        if H is None or mask.sum() < 12:
-            return empty
-        keep = mask.ravel().astype(bool)
-        pat_pts, img_pts = pat_pts[keep], img_pts[keep]
-        # Local consistency: distortion bends the homography, but is smooth at match spacing.
-        for _ in range(2):
-            if len(pat_pts) < 12:
-                return empty
-            tree = cKDTree(pat_pts)
-            pred, _ = _local_affine(pat_pts, img_pts, tree, pat_pts, 10, exclude_self=True)
-            err = np.linalg.norm(pred - img_pts, axis=1)
-            inl = err < max(3.0, 3.0 * np.median(err))
-            pat_pts, img_pts = pat_pts[inl], img_pts[inl]
-        times["robust_s"] = _clock() - t2
+        H, pat_pts, img_pts = coarse
         n_matches = len(pat_pts)
-        if n_matches < 12:
-            return empty
         t3 = _clock()
         cand, cand_img, cand_A = self._guided_points(grey.shape, H, pat_pts, img_pts)
         if len(cand) == 0:
             return empty
         res = refine_points(grey, self.pyramid, cand, cand_img, cand_A,
-                            half_window=self.half_window)
+                            half_window=self.half_window, iterations=self.iterations,
+                            converge_px=self.converge_px)
         pxy, ixy = cand[res.ok], res.xy[res.ok]
         # A point that converged to a wrong local minimum breaks the smooth field of its
         # neighbours (one grid step apart, where lens distortion is all but affine).
@@ -167,6 +163,35 @@ class PatternDetector:
         times["refine_s"] = _clock() - t3
         times["total_s"] = _clock() - t0
         return PatternDetection(ixy, pxy, self.pattern.object_points(pxy), H, n_matches, times)
+
+    def _coarse(self, kps: list, desc: np.ndarray, xy: np.ndarray, matcher: cv2.DescriptorMatcher
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Ratio-tested matches, a robust homography and the locally consistent matches."""
+        pairs = matcher.knnMatch(desc.astype(np.float32), k=2)
+        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < self.ratio * p[1].distance]
+        if len(good) < 12:
+            return None
+        # cv2.pyrDown centres pixel i on pixel 2 i of the level below.
+        img_pts = np.array([kps[m.queryIdx].pt for m in good], np.float64) * 2.0**self.sift_octave
+        pat_pts = xy[[m.trainIdx for m in good]]
+        H, mask = cv2.findHomography(pat_pts, img_pts, cv2.USAC_MAGSAC, 15.0, maxIters=2000,
+                                     confidence=0.999)
+        if H is None or mask.sum() < 12:
+            return None
+        keep = mask.ravel().astype(bool)
+        pat_pts, img_pts = pat_pts[keep], img_pts[keep]
+        # Local consistency: distortion bends the homography, but is smooth at match spacing.
+        for _ in range(2):
+            if len(pat_pts) < 12:
+                return None
+            tree = cKDTree(pat_pts)
+            pred, _ = _local_affine(pat_pts, img_pts, tree, pat_pts, 10, exclude_self=True)
+            err = np.linalg.norm(pred - img_pts, axis=1)
+            inl = err < max(3.0, 3.0 * np.median(err))
+            pat_pts, img_pts = pat_pts[inl], img_pts[inl]
+        if len(pat_pts) < 12:
+            return None
+        return H, pat_pts, img_pts
 
     def _guided_points(self, shape: tuple[int, ...], H: np.ndarray, pat_pts: np.ndarray,
                        img_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

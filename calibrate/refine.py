@@ -93,7 +93,7 @@ def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 def refine_points(image: np.ndarray, pyramid: PatternPyramid, pattern_xy: np.ndarray,
                   init_xy: np.ndarray, init_A: np.ndarray, *, half_window: int = 7,
                   iterations: int = 12, min_ncc: float = 0.85,
-                  max_shift_px: float = 3.0) -> RefineResult:
+                  max_shift_px: float = 3.0, converge_px: float = 1e-2) -> RefineResult:
     """Refine the image positions of pattern points by affine LK (see the module docstring).
 
     Parameters
@@ -144,9 +144,11 @@ def refine_points(image: np.ndarray, pyramid: PatternPyramid, pattern_xy: np.nda
         step[bad] = 0.0
         v[act] += step[:, :2]
         B[act] += step[:, 2:6].reshape(-1, 2, 2)
-        act = act[np.abs(step[:, :2]).max(1) > 2e-3]
+        act = act[np.abs(step[:, :2]).max(1) > converge_px]
         if len(act) == 0:
             break
+    # Still moving after the last iteration: not converged, not to be trusted.
+    good[act] = False
     # Final fit quality: weighted normalised cross-correlation at the solution.
     px, py = _warp(PL, v, B, qx, qy)
     t = _sample_levels(pyramid.levels, levels, px, py)

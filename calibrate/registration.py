@@ -166,11 +166,14 @@ def register(base: Triplet, other: Triplet, tracks: Tracks,
     good = pt_err <= max(5.0, 3 * float(np.median(pt_err)))
     if good.sum() < th.min_common:
         return None, "too few points reproject well after the closed-form fit"
+    all_pts = (ids_k, Xb, Xo, cb, pb, ob, fb, co, po, oo, fo)
     ids_k, Xb, Xo = ids_k[good], Xb[good], Xo[good]
     cb, pb, ob, fb = _observations(tracks, base, ids_k)
     co, po, oo, fo = _observations(tracks, other, ids_k)
     sol = least_squares(resid, p0, method="lm", max_nfev=200)
-    r = sol.fun.reshape(-1, 2)
+    # The verdict is on every common point, the ones left out of the fit included.
+    ids_k, Xb, Xo, cb, pb, ob, fb, co, po, oo, fo = all_pts
+    r = resid(sol.x).reshape(-1, 2)
     err = np.linalg.norm(r, axis=1)
     # Robust RMS: points that are wrong in one structure only must not veto the registration.
     rms = float(np.sqrt(np.mean(np.minimum(err, 5.0) ** 2)))

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from calibrate.multiview import essential_ransac
 from calibrate.tracks import normalise
 
 __all__ = ["CameraFeatures", "detect_stable", "match_all", "match_pair"]
@@ -136,13 +137,10 @@ def match_pair(fa: CameraFeatures, fb: CameraFeatures, Ka: np.ndarray, dista: np
     xa = normalise(fa.xy[m[:, 0]], Ka, dista)
     xb = normalise(fb.xy[m[:, 1]], Kb, distb)
     f = (Ka[0, 0] + Ka[1, 1] + Kb[0, 0] + Kb[1, 1]) / 4
-    E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.9999,
-                                   threshold=thresh_px / f)
-    if E is None or mask is None:
+    res = essential_ransac(xa, xb, thresh_px / f)
+    if res is None:
         return np.zeros((0, 2), int)
-    if E.shape != (3, 3):  # several solutions stacked: keep the best supported one
-        E = E[:3]
-    inl = mask.ravel() > 0
+    inl = res[1]
     if inl.sum() < min_inliers:
         return np.zeros((0, 2), int)
     return m[inl]

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from calibrate.bundle import bundle_adjust
-from calibrate.multiview import rotation_angle_deg, triangulate_many
+from calibrate.multiview import essential_ransac, rotation_angle_deg, triangulate_many
 from calibrate.tracks import Tracks
 
 __all__ = ["Triplet", "choose_triplets", "pair_counts", "reconstruct_triplet"]
@@ -101,11 +101,15 @@ def choose_triplets(tracks: Tracks, *, min_pair: int = 30, min_triple: int = 20,
 
 def _essential(xa: np.ndarray, xb: np.ndarray, thresh_n: float):
     """Relative pose b<-a from normalised correspondences, with its inlier mask."""
-    E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.9999,
-                                   threshold=thresh_n)
-    if E is None or E.shape != (3, 3):
+    res = essential_ransac(xa, xb, thresh_n)
+    if res is None:
         return None
-    n, R, t, mask2 = cv2.recoverPose(E, xa, xb, np.eye(3), mask=mask.copy())
+    E, inl = res
+    mask = inl.astype(np.uint8).reshape(-1, 1) * 255
+    try:
+        n, R, t, mask2 = cv2.recoverPose(E, xa, xb, np.eye(3), mask=mask.copy())
+    except cv2.error:
+        return None
     if n < 8:
         return None
     return R, t.ravel(), mask2.ravel() > 0

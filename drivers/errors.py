@@ -34,8 +34,8 @@ class UsageError(UserError):
     """A bad command-line argument."""
 
 
-class ConfigError(UserError):
-    """A bad rig configuration file; carries file, line and field."""
+class LocatedError(UserError):
+    """Bad input in a file: carries file, line and field."""
 
     def __init__(
         self, message: str, *, file: str | None = None, line: int | None = None,
@@ -45,15 +45,12 @@ class ConfigError(UserError):
         super().__init__(message, where=_location(file, line, field))
 
 
-class FormatError(UserError):
+class ConfigError(LocatedError):
+    """A bad rig configuration file."""
+
+
+class FormatError(LocatedError):
     """A data file that does not follow its format (design section 4)."""
-
-    def __init__(
-        self, message: str, *, file: str | None = None, line: int | None = None,
-        field: str | None = None,
-    ) -> None:
-        self.file, self.line, self.field = file, line, field
-        super().__init__(message, where=_location(file, line, field))
 
 
 class DeviceError(RigError):

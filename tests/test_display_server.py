@@ -133,6 +133,12 @@ def test_display_command(tmp_path, capsys):
                  "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["url"].startswith("http://127.0.0.1:") and doc["lan"] is False
+    assert main(["display", "--pattern", str(tmp_path), "--port", "0", "--duration", "0.2",
+                 "--lan", "--json"]) == 0
+    out = capsys.readouterr()
+    doc = json.loads(out.out)
+    assert doc["lan"] is True and "/t/" in doc["url"] and "127.0.0.1" not in doc["url"]
+    assert out.err.count("\n") > 10 and "\u2588" in out.err  # the QR code
     assert main(["display", "--pattern", str(tmp_path / "none")]) == 2
     assert "no such pattern file" in capsys.readouterr().err
     assert main(["display", "--pattern", str(tmp_path), "--port", "70000"]) == 2

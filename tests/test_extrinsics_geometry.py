@@ -161,3 +161,24 @@ def test_unlinked_camera_is_reported_with_reason():
     assert "cam4" in sol.unlinked and "cam4" not in sol.poses
     assert "fewer than 30" in sol.unlinked["cam4"]
     assert len(sol.poses) == 4
+
+
+def test_five_point_solver_failure_means_no_geometry(monkeypatch):
+    """OpenCV's solvePoly assertion (seen on real pairs) must not abort the calibration."""
+    from calibrate import multiview
+    from calibrate.scene_features import CameraFeatures, match_pair
+
+    def boom(*a, **k):
+        raise cv2.error("solvePoly: std::abs(coeffs[n].re) + std::abs(coeffs[n].im) > "
+                        "DBL_EPSILON")
+
+    monkeypatch.setattr(multiview.cv2, "findEssentialMat", boom)
+    rng = np.random.default_rng(9)
+    desc = rng.random((60, 128)).astype(np.float32)
+    f = CameraFeatures(rng.uniform(0, 400, (60, 2)), desc, np.full(60, 3.0), np.zeros(60),
+                       np.zeros((10, 10), np.uint8))
+    K = np.array([[300.0, 0, 200], [0, 300, 150], [0, 0, 1]])
+    assert match_pair(f, f, K, np.zeros(4), K, np.zeros(4)).shape == (0, 2)
+    rig = arc_rig(4, seed=10)
+    rec = reconstruct_triplet(rig.tracks, (0, 1, 2))
+    assert not rec.ok and "no essential matrix" in rec.reason

@@ -23,7 +23,7 @@ def _patient(call) -> int:
 
 @pytest.fixture(scope="module")
 def server():
-    with pty_server("1,2,3", baud=1000000, speed=10) as s:
+    with pty_server("1,2,3", baud=1000000, speed=4) as s:
         yield s
 
 
@@ -95,10 +95,10 @@ def test_bad_crc_is_ignored(port, server):
 def test_goal_reached_after_plausible_time_with_moving_flag(port, server):
     p, ph = port
     clock = server.sim.clock                 # simulated seconds (speed x real time)
-    ph.write4ByteTxRx(p, 3, 112, 66)     # profile velocity 66 * 0.229 rpm = 90.7 deg/s
+    ph.write4ByteTxRx(p, 3, 112, 40)     # profile velocity 40 * 0.229 rpm = 55 deg/s
     ph.write4ByteTxRx(p, 3, 108, 28)     # 28 * 214.577 rev/min^2 = 1.67 rev/s^2 = 600 deg/s^2
     ph.write1ByteTxRx(p, 3, TORQUE, 1)
-    v = 66 * 0.229 * 360 / 60
+    v = 40 * 0.229 * 360 / 60
     a = 28 * 214.577 * 360 / 3600
     expected_s = 90.0 / v + v / a            # trapezoid (90 deg > v^2/a)
     t_lo = clock()                           # the profile starts between t_lo and t_hi

@@ -104,3 +104,19 @@ def test_model_error_ignores_a_rotation_but_not_a_focal_error():
     K[0, 0] *= 1.001
     e = model_error(K_TRUE, DIST_TRUE, K, DIST_TRUE, IMAGE_SIZE)
     assert 0.05 < e.mean_px < 0.4 and e.error_px.shape == (24, 32)
+
+
+def test_live_mode_keeps_one_view_per_pose():
+    views = _views(6, seed=12)
+    live = LiveCalibration(IMAGE_SIZE)
+    for v in views[:3]:
+        live.add(v)
+    assert len(live.views) == 3
+    live.add(View(views[1].object_xyz[::2], views[1].image_xy[::2], "again"))  # held still
+    assert len(live.views) == 3 and live.views[1].name == "v1"
+    # A denser view of the same pose (the structured-light map) replaces the pattern view.
+    dense = synthetic_views(6, seed=12, grid=(23, 15), square_m=0.01)[1]
+    live.add(View(dense[0], dense[1], "seq"))
+    assert len(live.views) == 3 and live.views[1].name == "seq"
+    st = live.add(views[3])
+    assert st.views == 4

@@ -45,7 +45,7 @@ def test_room_frame_from_floor_and_positions():
     centres = np.array([[2.4, 0.2, 2.6], [4.0, 0.2, 2.6], [5.6, 0.2, 2.6]])  # in a row
     poses = {f"c{i}": CameraPose(_look(c, [c[0], 3.0, 0.0]), None) for i, c in
              enumerate(centres)}
-    for (n, p), c in zip(poses.items(), centres):
+    for p, c in zip(poses.values(), centres):
         p.t_cam_world = -p.R_cam_world @ c
     floor = np.column_stack([rng.uniform(0, 8, 300), rng.uniform(0, 6, 300), np.zeros(300)])
     wall = np.column_stack([rng.uniform(0, 8, 80), np.full(80, 6.0), rng.uniform(0, 3, 80)])
@@ -69,7 +69,7 @@ def test_room_frame_from_floor_and_positions():
 
 
 def test_floor_plane_needs_a_floor_below_the_cameras():
-    pts = np.random.default_rng(0).uniform(0, 1, (50, 3)) + [0, 0, 5]
+    pts = np.random.default_rng(0).uniform(0, 1, (50, 3)) + np.array([0, 0, 5.0])
     with pytest.raises(CalibrationError, match="floor"):
         floor_plane(pts, np.array([[0, 0, 1.0], [1, 0, 1.0]]))
 

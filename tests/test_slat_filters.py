@@ -50,6 +50,12 @@ def test_bk_close_to_kf(tower_runs):
     e = errors(bk.poses, bk.gauge, truth)
     assert set(bk.poses) == set(kf.poses)
     assert e["rms_m"] < 0.08
+    # with every camera in one clique BK is the joint KF (message passing is exact)
+    whole = run_bk(sc, clique_size=len(sc.cameras))
+    assert whole.info["cliques"] == 1
+    for n, (m, P) in kf.poses.items():
+        np.testing.assert_allclose(whole.poses[n][0], m, atol=1e-8)
+        np.testing.assert_allclose(whole.poses[n][1], P, atol=1e-10)
 
 
 def test_false_detections_are_gated_out():

@@ -20,7 +20,7 @@ def test_texture_pixel_centres_follow_the_documented_plane_frame() -> None:
     tex[10:12, 40:42] = 255
     R = cv2.Rodrigues(np.array([0.2, -0.3, 0.1]))[0]
     t = np.array([-0.12, -0.1, 0.6])
-    img = render_plane_view(tex, p, R, t, K_SMALL, DIST_SMALL, SIZE_SMALL, supersample=6)
+    img = render_plane_view(tex, p, R, t, K_SMALL, DIST_SMALL, SIZE_SMALL, supersample=4)
     (c,) = blob_centroids(img, threshold=0)
     want = cv2.projectPoints(np.array([[41 * p, 11 * p, 0.0]]), cv2.Rodrigues(R)[0], t,
                              K_SMALL, DIST_SMALL)[0].reshape(2)
@@ -104,3 +104,45 @@ def test_opencv_calibration_recovers_true_intrinsics() -> None:
     print("calibration error / std:", np.round((got - true) / std[:9], 2), "rms", rms)
     assert np.all(np.abs(got - true) < 4 * std[:9] + 1e-4), (got - true, std[:9])
     assert abs(K[0, 0] - K_SMALL[0, 0]) / K_SMALL[0, 0] < 0.01
+
+
+def _face_rects(lo: np.ndarray, hi: np.ndarray) -> list:
+    from mocks.world.render import Rect
+
+    # One flat colour per face, slab order x-lo, x-hi, y-lo, y-hi, z-lo, z-hi.
+    colours = [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0), (255, 0, 255),
+               (0, 255, 255)]
+    ex, ey, ez = hi - lo
+    geo = [([lo[0], lo[1], lo[2]], (0, 1, 0), (0, 0, 1), (ey, ez)),
+           ([hi[0], lo[1], lo[2]], (0, 1, 0), (0, 0, 1), (ey, ez)),
+           ([lo[0], lo[1], lo[2]], (1, 0, 0), (0, 0, 1), (ex, ez)),
+           ([lo[0], hi[1], lo[2]], (1, 0, 0), (0, 0, 1), (ex, ez)),
+           ([lo[0], lo[1], lo[2]], (1, 0, 0), (0, 1, 0), (ex, ey)),
+           ([lo[0], lo[1], hi[2]], (1, 0, 0), (0, 1, 0), (ex, ey))]
+    return [Rect(o, u, v, s, texture=Mip(np.full((2, 2, 3), c, np.uint8)), texel_m=s[0] / 2)
+            for (o, u, v, s), c in zip(geo, colours)]
+
+
+def test_box_slab_test_shows_the_right_face_from_outside_and_inside() -> None:
+    from drivers.kinematics import HeadKinematics
+    from mocks.world.render import Box, render_primitives
+
+    lo, hi = np.array([2.0, -0.5, 0.0]), np.array([3.0, 0.5, 1.0])
+    box = Box(lo, hi, _face_rects(lo, hi))
+    # A camera at the origin, 0.5 m up, looking along +x: it sees the x-lo face (red).
+    R, t = HeadKinematics.ideal((0.0, 0.0, 0.5)).rt_cam_world(0.0, 0.0)
+    img = render_primitives([box], R, t, K_SMALL, np.zeros(5), SIZE_SMALL, supersample=1,
+                            background=(9, 9, 9))
+    u, v = (round(x) for x in cv2.projectPoints(np.array([[2.0, 0.0, 0.5]]),
+                                                cv2.Rodrigues(R)[0], t, K_SMALL,
+                                                np.zeros(5))[0].ravel())
+    assert img[v, u].tolist() == [255, 0, 0]
+    assert img[v, 2].tolist() == [9, 9, 9]           # beside the box: nothing
+    # Looking down at it from above-left: the top (z-hi) face.
+    R2, t2 = HeadKinematics.ideal((2.5, 0.0, 3.0)).rt_cam_world(0.0, np.pi / 2)
+    img2 = render_primitives([box], R2, t2, K_SMALL, np.zeros(5), SIZE_SMALL, supersample=1)
+    assert img2[round(K_SMALL[1, 2]), round(K_SMALL[0, 2])].tolist() == [0, 255, 255]
+    # From inside a room-like box the camera sees the face where its rays leave: x-hi.
+    room = Box(lo - [3, 0, 0], hi, _face_rects(lo - [3, 0, 0], hi), inside=True)
+    img3 = render_primitives([room], R, t, K_SMALL, np.zeros(5), SIZE_SMALL, supersample=1)
+    assert img3[round(K_SMALL[1, 2]), round(K_SMALL[0, 2])].tolist() == [0, 255, 0]

@@ -15,11 +15,15 @@ from mocks.world.render import project_points
 from rig.cli import main
 
 
-def test_simulate_all_writes_readable_recordings_with_truth(tmp_path: Path) -> None:
+def test_simulate_all_writes_readable_recordings_with_truth(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     scene = write_tiny_scene(tmp_path)
     out = tmp_path / "rec"
-    assert main(["-q", "simulate", str(scene), "--out", str(out), "--views", "3",
+    assert main(["-q", "--json", "simulate", str(scene), "--out", str(out), "--views", "3",
                  "--frames", "2"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["recordings"]["intrinsics"]["frames"] == {"cam0": 3, "cam1": 3}
+    assert summary["recordings"]["track"]["frames"] == {"cam0": 2, "cam1": 2}
     truth = json.loads((out / "truth.json").read_text())
     assert truth["parts"] == ["intrinsics", "extrinsics", "track"]
     for what, n in (("intrinsics", 3), ("extrinsics", 2), ("track", 2)):
@@ -84,3 +88,21 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureF
     assert main(["-q", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err and "\n" not in err
+
+
+def test_rig_intrinsics_on_a_simulated_recording_finds_the_true_camera(tmp_path: Path) -> None:
+    # The whole route a user takes: rig simulate, then rig intrinsics with the target that
+    # truth.json names; the estimate agrees with the truth within 4 of its own std.
+    scene = write_tiny_scene(tmp_path, _bigger_cameras())
+    rec = tmp_path / "rec"
+    assert main(["-q", "simulate", str(scene), "--out", str(rec), "--what", "intrinsics",
+                 "--views", "10", "--cameras", "cam0"]) == 0
+    truth = json.loads((rec / "truth.json").read_text())
+    out = tmp_path / "cam0.json"
+    assert main(["-q", "intrinsics", str(rec), "--camera", "cam0", "--target", truth["target"],
+                 "--out", str(out)]) == 0
+    est = json.loads(out.read_text())
+    K, K_true = np.array(est["K"]), np.array(truth["cameras"]["cam0"]["K"])
+    std = est["std"]
+    for (i, j), name in (((0, 0), "fx"), ((1, 1), "fy"), ((0, 2), "cx"), ((1, 2), "cy")):
+        assert abs(K[i, j] - K_true[i, j]) < 4 * std[name] + 0.05, name

@@ -90,11 +90,12 @@ def condition(b: CliqueBelief, cam: int, model: CameraModel, obs: np.ndarray, R:
               gate_d2: float, kind: str = "hybrid") -> bool:
     """Condition on camera ``cam``'s pixel ``obs`` (hybrid conditional linearisation, chi-square
     gate). False (and unchanged) when gated out as a false detection."""
-    a = np.concatenate([OBJ_POS, b.idx([cam])[OBJECT_DIM:]])
+    head = np.arange(OBJECT_DIM) if kind == "hybrid" else OBJ_POS
+    a = np.concatenate([head, b.idx([cam])[OBJECT_DIM:]])
     res = local_update(kind, model, b.mean[a], b.cov[np.ix_(a, a)], obs, R)
     if not res.ok or res.d2 > gate_d2:
         return False
-    conditional_update(b.mean, b.cov, a, res.mean, res.cov, angles=np.array([6]))
+    conditional_update(b.mean, b.cov, a, res.mean, res.cov, angles=np.array([len(a) - 1]))
     b.mean[a[-1]] = wrap(b.mean[a[-1]])
     return True
 

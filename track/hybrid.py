@@ -108,12 +108,20 @@ def phi_grid(phi_mean: float, phi_std: float, step_rad: float, lo: int = 9, hi: 
 
 def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndarray, h: Obs,
                   phi_index: int, step_rad: float = 0.02, refine_ess: float = 6.0,
-                  kappa: float = 1.0) -> LocalUpdate:
-    """Hybrid conditional linearisation (eq. 9) of the observation; angle at ``phi_index``."""
+                  kappa: float = 1.0, arcs: tuple = ()) -> LocalUpdate:
+    """Hybrid conditional linearisation (eq. 9) of the observation; angle at ``phi_index``.
+
+    ``arcs``: pairs (i, j) of local indices of 2-vectors x_i - x_j (j None: x_i alone) that turn
+    with the camera angle once the camera has watched the object (its offset from the anchor
+    m; its velocity). Conditioning on phi_j then follows the arc instead of the tangent: the
+    single Gaussian only holds the tangent, and precise pixels would otherwise read the gap
+    between tangent and arc as evidence on phi, so the filter would grow over-confident in
+    both phi and the object's heading as a track lengthens.
+    """
     var_phi = float(cov[phi_index, phi_index])
     sd = np.sqrt(max(var_phi, 1e-18))
     phis, d = phi_grid(mean[phi_index], sd, step_rad)
-    res = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, d, kappa)
+    res = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, d, kappa, arcs)
     if res is None:
         return LocalUpdate(False, None, None, np.inf)
     out, ess, d2 = res
@@ -124,19 +132,34 @@ def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndar
         a = min(4 * post_sd, np.pi)
         n = 41
         phis = out.mean[phi_index] - a + (np.arange(n) + 0.5) * (2 * a / n)
-        res2 = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, 2 * a / n, kappa)
+        res2 = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, 2 * a / n, kappa, arcs)
         if res2 is not None:
             out = res2[0]
     out.d2 = d2
     return out
 
 
-def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa):
+def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=()):
     n = mean.size
     r_idx = np.array([i for i in range(n) if i != p])
     var_phi = max(float(cov[p, p]), 1e-18)
     g = cov[r_idx, p] / var_phi                                  # regression on phi
     mu_r = mean[r_idx][None] + np.outer(phis - mean[p], g)       # (J, n-1) = E[r | phi_j]
+    for i, j in arcs:
+        # Arc-corrected conditional mean: a 2-vector tied to the camera's frame (the object's
+        # offset from the anchor m, or its velocity) turns with phi; the Gaussian's linear
+        # regression on phi only knows the tangent. Add the rotation's higher-order terms in
+        # proportion alpha to which the regression is that rotation (0 right after a
+        # camera's first sighting, ~1 once it has watched the object move).
+        rbar = mean[i:i + 2] - (mean[j:j + 2] if j is not None else 0.0)
+        gm = (cov[i:i + 2, p] - (cov[j:j + 2, p] if j is not None else 0.0)) / var_phi
+        tan = np.array([-rbar[1], rbar[0]])
+        nr2 = float(rbar @ rbar)
+        alpha = float(np.clip(gm @ tan / nr2, 0.0, 1.0)) if nr2 > 1e-12 else 0.0
+        dl = phis - mean[p]
+        corr = alpha * (np.outer(np.cos(dl) - 1, rbar) + np.outer(np.sin(dl) - dl, tan))
+        ri = [k - (k > p) for k in (i, i + 1)]
+        mu_r[:, ri] += corr
     S_c = cov[np.ix_(r_idx, r_idx)] - np.outer(g, cov[p, r_idx])  # Var[r | phi], all j
     J = phis.size
     Z, w = sigma_points(np.zeros(n - 1), S_c, kappa)             # offsets (m, n-1)

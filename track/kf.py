@@ -26,6 +26,7 @@ __all__ = [
 
 LINEARISATIONS = ("hybrid", "rop-ukf", "abs-ukf", "abs-ekf")
 OBJ_POS = np.array([0, 1])
+OBJ_STATE = np.arange(4)
 ABS_DIM = 3
 
 
@@ -90,12 +91,17 @@ def init_absolute_block(mean: np.ndarray, cov: np.ndarray, cam: np.ndarray, uv_m
 
 def local_update(kind: str, model: CameraModel, mean: np.ndarray, cov: np.ndarray,
                  obs: np.ndarray, R: np.ndarray, phi_step_rad: float = 0.02) -> LocalUpdate:
-    """Condition local p(M_xy, C_i) on one pixel. Local layout: (M_x, M_y, camera block)."""
-    if kind in ("hybrid", "rop-ukf"):
+    """Condition local p(M, C_i) on one pixel. Local layout: (M_x, M_y, camera block), or for
+    ``hybrid`` (M_x, M_y, M_vx, M_vy, ROP block): the velocity rides along so that it can
+    follow the arc of the camera angle (see hybrid_update)."""
+    if kind == "hybrid":
+        def hv(p):
+            return model.project(p[..., :2], rop_to_absolute(p[..., 4:9]))
+        return hybrid_update(mean, cov, obs, R, hv, phi_index=8, step_rad=phi_step_rad,
+                             arcs=((0, 4), (2, None)))
+    if kind == "rop-ukf":
         def h(p):
             return model.project(p[..., :2], rop_to_absolute(p[..., 2:7]))
-        if kind == "hybrid":
-            return hybrid_update(mean, cov, obs, R, h, phi_index=6, step_rad=phi_step_rad)
         return unscented_update(mean, cov, obs, R, h)
 
     def h_abs(p):
@@ -154,7 +160,8 @@ class JointKF:
         return True
 
     def update(self, cam: int, obs: np.ndarray, gate_d2: float) -> bool:
-        a = np.concatenate([OBJ_POS, self.idx(cam)])
+        head = OBJ_STATE if self.kind == "hybrid" else OBJ_POS
+        a = np.concatenate([head, self.idx(cam)])
         res = local_update(self.kind, self.models[cam], self.mean[a],
                            self.cov[np.ix_(a, a)], obs, self.R, self.phi_step_rad)
         if not res.ok or res.d2 > gate_d2:

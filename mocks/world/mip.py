@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 __all__ = ["Mip"]
@@ -13,12 +14,16 @@ class Mip:
     Parameters
     ----------
     texture : (H, W) or (H, W, 3) uint8.
+    exact : bilinear weights in float (default); False uses ``cv2.remap``, ~5x faster but with
+        OpenCV's fixed-point weights (1/32 texel steps): fine for scenery, not for targets
+        whose geometry is measured.
 
     Level ``L`` texel ``k`` averages level-0 texels ``[k 2^L, (k+1) 2^L)``, so a level-0
     coordinate ``c`` (texel centres at integers) is ``(c + 0.5) / 2^L - 0.5`` on level ``L``.
     """
 
-    def __init__(self, texture: np.ndarray) -> None:
+    def __init__(self, texture: np.ndarray, *, exact: bool = True) -> None:
+        self.exact = exact
         tex = np.asarray(texture)
         if tex.dtype != np.uint8 or tex.ndim not in (2, 3) or (tex.ndim == 3 and tex.shape[2] != 3):
             raise ValueError(f"texture must be (H, W) or (H, W, 3) uint8, got {tex.shape} "
@@ -63,6 +68,8 @@ class Mip:
         return out
 
     def _bilinear(self, level: int, col: np.ndarray, row: np.ndarray) -> np.ndarray:
+        if not self.exact:
+            return self._remap(level, col, row)
         tex = self.levels[level]
         h, w = tex.shape[:2]
         scale = 0.5 ** level
@@ -86,3 +93,17 @@ class Mip:
         top = a + (b - a) * fc
         bot = c_ + (d - c_) * fc
         return top + (bot - top) * fr
+
+    def _remap(self, level: int, col: np.ndarray, row: np.ndarray) -> np.ndarray:
+        scale = 0.5 ** level
+        n = len(col)
+        width = 1024        # remap wants a 2-D map of moderate width
+        rows = -(-n // width)
+        mx = np.zeros(rows * width, np.float32)
+        my = np.zeros(rows * width, np.float32)
+        mx[:n] = (col + 0.5) * scale - 0.5
+        my[:n] = (row + 0.5) * scale - 0.5
+        out = cv2.remap(self.levels[level], mx.reshape(rows, width), my.reshape(rows, width),
+                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out.reshape(rows * width, -1)[:n].astype(np.float32)
+

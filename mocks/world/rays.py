@@ -39,7 +39,7 @@ class Rays:
     half_angle: np.ndarray
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=8)   # a 1280x720 camera at 3x3 samples holds ~350 MB
 def _rays_cached(key: tuple) -> Rays:
     K = np.array(key[0]).reshape(3, 3)
     dist = np.array(key[1])

@@ -25,7 +25,7 @@ from mocks.world.optics import project_points
 from mocks.world.rays import Rays, camera_rays
 
 __all__ = [
-    "Disc", "Mip", "Rays", "Rect", "Sensor", "Sphere", "bounding_sphere", "camera_rays",
+    "Box", "Disc", "Mip", "Rays", "Rect", "Sensor", "Sphere", "bounding_sphere", "camera_rays",
     "project_points", "render_plane_view", "render_primitives",
 ]
 
@@ -79,6 +79,28 @@ class Sphere:
 
 
 @dataclass
+class Box:
+    """An axis-aligned box whose faces are :class:`Rect` s, tested in one slab test.
+
+    ``faces[2 * axis + side]`` is the face at ``lo[axis]`` (side 0) or ``hi[axis]`` (side 1),
+    or None for a face no ray can reach (a crate's bottom on the floor). ``inside``: the camera
+    is inside (a room), so rays hit the face where they leave the box.
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    faces: list[Rect | None]
+    inside: bool = False
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.lo = np.asarray(self.lo, float)
+        self.hi = np.asarray(self.hi, float)
+        if len(self.faces) != 6:
+            raise ValueError(f"box {self.name!r}: expected 6 faces (None for unused)")
+
+
+@dataclass
 class Disc:
     """A flat disc of flat colour (a marker sticker), seen from both sides."""
 
@@ -125,6 +147,8 @@ def bounding_sphere(p: object) -> tuple[np.ndarray, float]:
         return p.origin + half, float(np.linalg.norm(half))
     if isinstance(p, (Sphere, Disc)):
         return p.centre, float(p.radius_m)
+    if isinstance(p, Box):
+        return 0.5 * (p.lo + p.hi), float(0.5 * np.linalg.norm(p.hi - p.lo))
     raise TypeError(f"unknown primitive {type(p).__name__}")
 
 
@@ -155,7 +179,7 @@ def render_primitives(
 
     Parameters
     ----------
-    prims : list of :class:`Rect`, :class:`Sphere`, :class:`Disc` in world coordinates.
+    prims : list of :class:`Rect`, :class:`Box`, :class:`Sphere`, :class:`Disc` (world).
     R_cam_world, t_cam_world : (3, 3), (3,) world-to-camera, ``x_cam = R X + t``.
     K, dist, image_size : the camera (OpenCV model, ``image_size = (w, h)``).
     supersample : samples per pixel along each axis.
@@ -209,26 +233,40 @@ def _cast_chunk(prims: list, hits: list[np.ndarray], rays: Rays, ta: int, r0: in
     n = r1 - r0
     best = np.full(n, np.inf)
     who = np.full(n, -1, np.int32)
+    face = np.zeros(n, np.int8)           # which face of a Box
     for k, (p, hit) in enumerate(zip(prims, hits)):
         if not hit.any():
             continue
         idx = slice(None) if hit.all() else _local_index(rays.starts, np.nonzero(hit)[0] + ta, r0)
-        tt = _hit(p, centre, _take(D, idx))
+        if isinstance(p, Box):
+            tt, f = _hit_box(p, centre, _take(D, idx))
+        else:
+            tt, f = _hit(p, centre, _take(D, idx)), None
         if isinstance(idx, slice):
             closer = tt < best
-            best[closer] = tt[closer]
-            who[closer] = k
+            sel = closer
         else:
-            sub = best[idx]
-            closer = tt < sub
-            best[idx[closer]] = tt[closer]
-            who[idx[closer]] = k
+            closer = tt < best[idx]
+            sel = idx[closer]
+        best[sel] = tt[closer]
+        who[sel] = k
+        if f is not None:
+            face[sel] = f[closer]
     who[~rays.valid[r0:r1]] = -1
     omega = rays.omega[r0:r1]
     for k in np.unique(who):
-        if k >= 0:
-            m = np.nonzero(who == k)[0]
-            out[m] = _shade(prims[k], centre, _take(D, m), best[m], omega[m])
+        if k < 0:
+            continue
+        m = np.nonzero(who == k)[0]
+        p = prims[k]
+        if not isinstance(p, Box):
+            out[m] = _shade(p, centre, _take(D, m), best[m], omega[m])
+            continue
+        for f in np.unique(face[m]):
+            mf = m[face[m] == f]
+            rect = p.faces[int(f)]
+            if rect is not None:
+                out[mf] = _shade(rect, centre, _take(D, mf), best[mf], omega[mf])
 
 
 Dirs = tuple  # (x, y, z): three (N,) arrays of unit ray directions in the world
@@ -265,6 +303,34 @@ def _hit(p: object, c: np.ndarray, D: Dirs) -> np.ndarray:
         else:
             raise TypeError(f"unknown primitive {type(p).__name__}")
     return np.where(ok, tt, np.inf)
+
+
+def _hit_box(p: Box, c: np.ndarray, D: Dirs) -> tuple[np.ndarray, np.ndarray]:
+    """Slab test: distance to the face each ray meets (entering, or leaving when ``inside``)
+    and that face's index ``2 * axis + side``; inf on a miss."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        enter, leave, enter_side, leave_side = [], [], [], []
+        for k in range(3):
+            pos = D[k] >= 0
+            t_lo = (float(p.lo[k]) - float(c[k])) / D[k]
+            t_hi = (float(p.hi[k]) - float(c[k])) / D[k]
+            enter.append(np.where(pos, t_lo, t_hi))
+            leave.append(np.where(pos, t_hi, t_lo))
+            enter_side.append(np.where(pos, 0, 1).astype(np.int8))
+            leave_side.append(np.where(pos, 1, 0).astype(np.int8))
+        enter_t, leave_t = np.stack(enter), np.stack(leave)
+        if p.inside:
+            axis = np.argmin(leave_t, axis=0)
+            tt = np.take_along_axis(leave_t, axis[None], 0)[0]
+            side = np.choose(axis, leave_side)
+            ok = tt > 1e-6
+        else:
+            axis = np.argmax(enter_t, axis=0)
+            tt = np.take_along_axis(enter_t, axis[None], 0)[0]
+            side = np.choose(axis, enter_side)
+            ok = (tt > 1e-6) & (tt <= leave_t.min(axis=0))
+    face = (2 * axis + side).astype(np.int8)
+    return np.where(ok, tt, np.inf), face
 
 
 def _shade(p: object, c: np.ndarray, D: Dirs, tt: np.ndarray,

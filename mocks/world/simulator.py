@@ -21,7 +21,7 @@ import numpy as np
 from drivers.errors import UsageError
 from drivers.kinematics import axis_angle, to_T
 from drivers.registry import DeviceUrl
-from mocks.world.render import Disc, Mip, Rect, Sensor, Sphere, render_primitives
+from mocks.world.render import Box, Disc, Mip, Rect, Sensor, Sphere, render_primitives
 from mocks.world.scene import CameraSpec, Scene, load_scene, resolve_scene_path, screen_pose
 from mocks.world.textures import feature_texture
 
@@ -409,6 +409,9 @@ def _upright_in_camera(T: np.ndarray, R_cam_world: np.ndarray, centre: np.ndarra
     return to_T(R_new, centre - R_new @ half)
 
 
+_SEED_OF = {"top": 0, "y0": 1, "y1": 2, "x0": 3, "x1": 4, "bottom": 5}   # texture seeds
+
+
 def _static_prims(scene: Scene) -> list:
     """The room, boxes and planes with their seeded textures (built once per world)."""
     light = np.asarray(scene.render.light, float)
@@ -424,40 +427,47 @@ def _static_prims(scene: Scene) -> list:
             texel_u = size[0] / image.shape[1]
         n = np.cross(np.asarray(u, float), np.asarray(v, float))
         shade = amb + (1 - amb) * abs(float(n @ light)) / max(np.linalg.norm(n), 1e-12)
-        return Rect(origin=origin, axis_u=u, axis_v=v, size_m=tuple(size), texture=Mip(image),
+        return Rect(origin=origin, axis_u=u, axis_v=v, size_m=tuple(size),
+                    texture=Mip(image, exact=False),
                     texel_m=texel_u, shade=shade, name=name)
 
     lo, hi = scene.room_min, scene.room_max
     dx, dy, dz = hi - lo
     s0 = scene.seed * 1000
     t = scene.texel_m
-    prims = [
-        rect("floor", lo, (1, 0, 0), (0, 1, 0), (dx, dy), t, s0 + 1, (110, 120, 130)),
-        rect("ceiling", [lo[0], lo[1], hi[2]], (1, 0, 0), (0, 1, 0), (dx, dy), t * 2, s0 + 2,
-             (215, 215, 215)),
-        rect("wall_y0", [lo[0], lo[1], hi[2]], (1, 0, 0), (0, 0, -1), (dx, dz), t, s0 + 3,
-             (170, 180, 190)),
-        rect("wall_y1", [hi[0], hi[1], hi[2]], (-1, 0, 0), (0, 0, -1), (dx, dz), t, s0 + 4,
-             (160, 175, 185)),
-        rect("wall_x0", [lo[0], hi[1], hi[2]], (0, -1, 0), (0, 0, -1), (dy, dz), t, s0 + 5,
-             (185, 175, 165)),
-        rect("wall_x1", [hi[0], lo[1], hi[2]], (0, 1, 0), (0, 0, -1), (dy, dz), t, s0 + 6,
-             (175, 185, 170)),
-    ]
+    room = {
+        "floor": rect("floor", lo, (1, 0, 0), (0, 1, 0), (dx, dy), t, s0 + 1, (110, 120, 130)),
+        "ceiling": rect("ceiling", [lo[0], lo[1], hi[2]], (1, 0, 0), (0, 1, 0), (dx, dy), t * 2,
+                        s0 + 2, (215, 215, 215)),
+        "wall_y0": rect("wall_y0", [lo[0], lo[1], hi[2]], (1, 0, 0), (0, 0, -1), (dx, dz), t,
+                        s0 + 3, (170, 180, 190)),
+        "wall_y1": rect("wall_y1", [hi[0], hi[1], hi[2]], (-1, 0, 0), (0, 0, -1), (dx, dz), t,
+                        s0 + 4, (160, 175, 185)),
+        "wall_x0": rect("wall_x0", [lo[0], hi[1], hi[2]], (0, -1, 0), (0, 0, -1), (dy, dz), t,
+                        s0 + 5, (185, 175, 165)),
+        "wall_x1": rect("wall_x1", [hi[0], lo[1], hi[2]], (0, 1, 0), (0, 0, -1), (dy, dz), t,
+                        s0 + 6, (175, 185, 170)),
+    }
+    # Box faces in slab order: x-lo, x-hi, y-lo, y-hi, z-lo, z-hi.
+    prims: list = [Box(lo, hi, [room[k] for k in ("wall_x0", "wall_x1", "wall_y0", "wall_y1",
+                                                  "floor", "ceiling")], inside=True,
+                       name="room")]
     for bi, (name, bl, bh, texel) in enumerate(scene.boxes):
         ex, ey, ez = bh - bl
         faces = [
-            ("top", [bl[0], bl[1], bh[2]], (1, 0, 0), (0, 1, 0), (ex, ey)),
-            ("y0", [bl[0], bl[1], bh[2]], (1, 0, 0), (0, 0, -1), (ex, ez)),
-            ("y1", [bh[0], bh[1], bh[2]], (-1, 0, 0), (0, 0, -1), (ex, ez)),
             ("x0", [bl[0], bh[1], bh[2]], (0, -1, 0), (0, 0, -1), (ey, ez)),
             ("x1", [bh[0], bl[1], bh[2]], (0, 1, 0), (0, 0, -1), (ey, ez)),
+            ("y0", [bl[0], bl[1], bh[2]], (1, 0, 0), (0, 0, -1), (ex, ez)),
+            ("y1", [bh[0], bh[1], bh[2]], (-1, 0, 0), (0, 0, -1), (ex, ez)),
+            ("bottom", list(bl), (1, 0, 0), (0, 1, 0), (ex, ey)),
+            ("top", [bl[0], bl[1], bh[2]], (1, 0, 0), (0, 1, 0), (ex, ey)),
         ]
-        if bl[2] > lo[2] + 1e-9:
-            faces.append(("bottom", list(bl), (1, 0, 0), (0, 1, 0), (ex, ey)))
-        for fi, (face, o, u, v, size) in enumerate(faces):
-            prims.append(rect(f"{name}.{face}", o, u, v, size, texel, s0 + 100 + 10 * bi + fi,
-                              (90 + 20 * (bi % 5), 120, 150 - 10 * (bi % 4))))
+        on_floor = bl[2] <= lo[2] + 1e-9    # its bottom is never seen: no texture for it
+        rects = [None if (face == "bottom" and on_floor) else
+                 rect(f"{name}.{face}", o, u, v, size, texel, s0 + 100 + 10 * bi + _SEED_OF[face],
+                      (90 + 20 * (bi % 5), 120, 150 - 10 * (bi % 4)))
+                 for face, o, u, v, size in faces]
+        prims.append(Box(bl, bh, rects, name=name))
     for pi, q in enumerate(scene.planes):
         prims.append(rect(q["name"], q["origin"], q["axis_u"], q["axis_v"], q["size_m"],
                           q["texel_m"], s0 + 500 + pi, (140, 140, 140), q["image"]))

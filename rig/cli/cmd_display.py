@@ -41,7 +41,7 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="stop after S seconds (default: until Ctrl-C)")
 
 
-def _qr(url: str) -> str:
+def qr_text(url: str) -> str:
     import qrcode
 
     q = qrcode.QRCode(border=1)
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         emit(args, {"url": url, "lan": args.lan, "port": server.port},
              f"serving the pattern at {url}" + ("" if args.lan else " (loopback only)"))
         if args.lan:
-            print(_qr(url), file=sys.stderr)
+            print(qr_text(url), file=sys.stderr)
         try:
             end = None if args.duration is None else time.monotonic() + args.duration
             while end is None or time.monotonic() < end:

@@ -105,6 +105,10 @@ def _live_views(args: argparse.Namespace, target) -> tuple[list, tuple[int, int]
 
             display = DisplayServer(pattern, lan=args.lan).start()
             print(f"pattern page: {display.url()}", file=sys.stderr)
+            if args.lan:
+                from rig.cli.cmd_display import qr_text
+
+                print(qr_text(display.url()), file=sys.stderr)
     elif args.display:
         raise UsageError("--display shows the LCD pattern: use a DIR/pattern.json target")
     camera = open_device("cameras", args.rec)

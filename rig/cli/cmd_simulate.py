@@ -21,7 +21,7 @@ from drivers.files import read_json, write_json
 from drivers.recording import RecordingWriter
 from drivers.registry import open_device
 from rig.cli.common import add_command, emit, positive_int
-from rig.progress import progress
+from rig.progress import progress, set_quiet
 
 WHATS = ("intrinsics", "extrinsics", "track")
 # The built-in LCD target: a chessboard of 9 x 6 inner corners, 120 screen pixels a square.
@@ -62,6 +62,7 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
 
 
 def run(args: argparse.Namespace) -> int:
+    set_quiet(bool(args.quiet))
     # A world of its own (instance), so nothing else in this process moves its clock.
     url = f"world://{args.scene}?instance=rig-simulate-{uuid.uuid4().hex}"
     with open_device("simulators", url) as world:
@@ -157,8 +158,8 @@ def _intrinsics(world: Any, cams: list[str], rec: Path, args: argparse.Namespace
     geom = world.screen_geometry()
     views: dict[str, list] = {}
     with _writer(rec, args, "intrinsics") as w:
-        jobs = [(c, k, T) for c in cams
-                for k, T in enumerate(world.screen_poses_facing(c, args.views, args.seed))]
+        jobs = [(c, k, T) for i, c in enumerate(cams) for k, T in
+                enumerate(world.screen_poses_facing(c, args.views, args.seed * 1000 + i))]
         for cam, k, T in progress(jobs, "simulate intrinsics"):
             world.set_screen_pose(T)
             w.write(_frame(world, cam, k))
@@ -169,7 +170,7 @@ def _intrinsics(world: Any, cams: list[str], rec: Path, args: argparse.Namespace
                 "t_cam_screen": (R @ T[:3, 3] + t).tolist()})
             world.advance()
         _heads(world, w, cams)
-        counts = w.counts()
+    counts = w.counts()   # after close: every frame committed
     world.set_screen_pose(None)
     world.set_screen_image(None)
     board = None
@@ -195,7 +196,7 @@ def _extrinsics(world: Any, cams: list[str], rec: Path, args: argparse.Namespace
                 w.write(_frame(world, cam, k))
             _heads(world, w, cams)
             world.advance()
-        counts = w.counts()
+    counts = w.counts()   # after close: every frame committed
     world.set_screen_pose(None)
     write_json(rec / "truth.json", _truth(world, "extrinsics", args))
     return counts
@@ -214,7 +215,7 @@ def _track(world: Any, cams: list[str], rec: Path, args: argparse.Namespace) -> 
             trajectory.append({"index": k, "t_s": world.time_s, "timestamp_ns": world.stamp_ns,
                                "position": None if pos is None else pos.tolist()})
             world.advance()
-        counts = w.counts()
+    counts = w.counts()   # after close: every frame committed
     world.set_screen_pose(None)
     write_json(rec / "truth.json", _truth(world, "track", args, trajectory=trajectory))
     return counts

@@ -23,19 +23,29 @@ from scipy.optimize import linprog
 
 from rig.coverage.visibility import VisibilityTable
 
-__all__ = ["dual_value", "lagrangian_bound", "lp_bound"]
+__all__ = ["cameras_seeing", "dual_value", "lagrangian_bound", "lp_bound"]
+
+
+def cameras_seeing(table: VisibilityTable) -> np.ndarray:
+    """(J,) how many cameras can see each class at some pose."""
+    cols = [np.unique(table.block(n).indices) for n in range(table.n_cameras)]
+    return np.bincount(np.concatenate(cols), minlength=table.A.shape[1]) if cols else \
+        np.zeros(table.A.shape[1], dtype=np.int64)
 
 
 def dual_value(table: VisibilityTable, lam: np.ndarray) -> tuple[float, np.ndarray]:
     """L(lam) and the rows (one per camera) of each camera's most valuable pose.
 
     ``lam`` must lie in [0, W/M]; it is clipped there (the bound is valid for the clipped
-    prices). The sum is taken in float64 with a relative safety margin of 1e-12 added, so
-    rounding never makes the bound smaller than the exact L.
+    prices). Classes fewer than M cameras can see are never covered: c_j = 0 is added to the
+    relaxation (their price is 0 and their weight leaves the first sum). The sum is taken in
+    float64 with a relative safety margin of 1e-12 added, so rounding never makes the bound
+    smaller than the exact L.
     """
     T = table
     M = T.min_cameras
-    lam = np.clip(lam, 0.0, T.weights / M)
+    live = _live(T)
+    lam = np.where(live, np.clip(lam, 0.0, T.weights / M), 0.0)
     y = T.A @ lam
     starts = T.offsets[:-1]
     best = np.maximum.reduceat(y, starts)
@@ -43,17 +53,27 @@ def dual_value(table: VisibilityTable, lam: np.ndarray) -> tuple[float, np.ndarr
     for n in range(T.n_cameras):
         seg = y[T.offsets[n]:T.offsets[n + 1]]
         rows[n] = T.offsets[n] + int(np.argmax(seg))
-    val = float(np.sum(T.weights - M * lam)) + float(best.sum())
+    val = float(np.sum(np.where(live, T.weights - M * lam, 0.0))) + float(best.sum())
     return val + 1e-12 * (abs(val) + T.weights.sum()), rows
+
+
+def _live(T: VisibilityTable) -> np.ndarray:
+    cached = getattr(T, "_live", None)
+    if cached is None:
+        cached = cameras_seeing(T) >= T.min_cameras
+        T._live = cached
+    return cached
 
 
 def lagrangian_bound(table: VisibilityTable, time_limit_s: float, lower: float = 0.0,
                      lam0: np.ndarray | None = None, max_iter: int = 100000,
-                     tol: float = 0.0) -> tuple[float, np.ndarray, dict]:
+                     tol: float = 0.0, patience: int = 20,
+                     theta0: float = 1.0) -> tuple[float, np.ndarray, dict]:
     """(bound, best prices, stats): min of L(lam) found by projected subgradient descent.
 
     ``lower`` is the best covered weight known (the Polyak target; the bound never needs to go
-    below it); ``tol``: stop when the bound is within tol (absolute) of ``lower``.
+    below it); ``tol``: stop when the bound is within tol (absolute) of ``lower``; the step
+    factor starts at ``theta0`` and halves after ``patience`` iterations without progress.
     """
     T = table
     M = T.min_cameras
@@ -61,9 +81,14 @@ def lagrangian_bound(table: VisibilityTable, time_limit_s: float, lower: float =
     t0 = time.monotonic()
     hi = W / M
     lam = np.clip(lam0 if lam0 is not None else 0.5 * hi, 0.0, hi)
+    ncam = cameras_seeing(T)
+    # M = 1: a class only one camera sees is covered exactly when that camera's pose sees it,
+    # so its LP price is its weight; freezing it there takes it out of the descent
+    frozen = (ncam == 1) if M == 1 else (ncam < M)
+    lam[frozen] = hi[frozen] if M == 1 else 0.0
     best_val, rows = dual_value(T, lam)
     best_lam = lam.copy()
-    theta = 1.0
+    theta = theta0
     stall = 0
     it = 0
     A = T.A
@@ -75,7 +100,7 @@ def lagrangian_bound(table: VisibilityTable, time_limit_s: float, lower: float =
             stall = 0
         else:
             stall += 1
-            if stall >= 20:
+            if stall >= patience:
                 theta *= 0.5
                 stall = 0
                 lam = best_lam.copy()
@@ -86,7 +111,7 @@ def lagrangian_bound(table: VisibilityTable, time_limit_s: float, lower: float =
         hits = np.concatenate([A.indices[A.indptr[r]:A.indptr[r + 1]] for r in rows])
         g = np.bincount(hits, minlength=W.size) - float(M)
         # only components that can move inside the box matter for the step
-        g = np.where(((lam <= 0) & (g > 0)) | ((lam >= hi) & (g < 0)), 0.0, g)
+        g = np.where(((lam <= 0) & (g > 0)) | ((lam >= hi) & (g < 0)) | frozen, 0.0, g)
         gg = float(g @ g)
         if gg == 0:
             break
@@ -117,8 +142,10 @@ def lp_bound(table: VisibilityTable, time_limit_s: float) -> float | None:
     cam_of_row = np.repeat(np.arange(N), np.diff(T.offsets))
     A_one = sp.hstack([sp.csr_matrix((np.ones(K), (cam_of_row, np.arange(K))), shape=(N, K)),
                        sp.csr_matrix((N, J))], format="csr")
+    live = _live(T)        # classes fewer than M cameras see stay uncovered (as in L)
+    bounds = [(0, 1)] * K + [(0, 1 if ok else 0) for ok in live]
     res = linprog(cost, A_ub=A_cov, b_ub=np.zeros(J), A_eq=A_one, b_eq=np.ones(N),
-                  bounds=[(0, 1)] * (K + J), method="highs",
+                  bounds=bounds, method="highs",
                   options={"time_limit": float(time_limit_s)})
     if res.status != 0 or res.ineqlin is None:
         return None

@@ -10,9 +10,10 @@ product gives the exact value of every pose of camera n.
   fractional credit ``min(cnt, M) / M``, since no single camera completes an M-fold point).
 * Local search: best response camera by camera until no camera improves, then pair moves
   (two cameras that see common points re-chosen jointly, exactly) until no pair improves.
-* Iterated local search until the deadline: re-choose a random camera and a neighbour at random
-  (or by the Lagrangian prices of :mod:`rig.coverage.bound` when given), repair by local search,
-  keep the result when it is not worse.
+* Iterated local search until the deadline: jump a random camera and a neighbour to random
+  poses, or nudge 1-3 cameras of a neighbourhood by one pan or tilt step; repair by a work-list
+  local search (only cameras whose neighbours moved are re-examined); threshold acceptance
+  (up to ``ACCEPT_WORSE`` worse early on, nothing at the end); the best state is kept apart.
 """
 
 from __future__ import annotations
@@ -153,9 +154,8 @@ def greedy(table: VisibilityTable, rng: np.random.Generator | None = None,
     choice = np.zeros(T.n_cameras, dtype=np.int64)
     free = list(range(T.n_cameras))
     while free:
+        # M = 1: the exact marginal gain; M >= 2: one M-th of a point per camera it still needs
         v = np.where(cnt < M, T.weights, 0.0)
-        if M == 1:
-            v = np.where(cnt == 0, T.weights, 0.0)
         best = (-np.inf, -1, -1)
         for n in free:
             g = blocks[n] @ v
@@ -254,6 +254,9 @@ def solve_heuristic(table: VisibilityTable, time_limit_s: float, seed: int = 0,
                       for n in range(T.n_cameras)]
     for c in starts:
         s = Search(T, c, graph)
+        # the first single-move local search always completes (a plan is never worse than
+        # greedy + local search, even when the time is gone); pair moves only within time
+        local_search(s, float("inf"), pairs=False, neighbours=neighbours)
         local_search(s, deadline, pairs=pairs, neighbours=neighbours)
         if s.score > best_val:
             best_choice, best_val = s.choice.copy(), s.score

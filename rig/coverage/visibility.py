@@ -6,8 +6,9 @@ a camera sees X when ``0 < z_c <= range``, ``|x_c| <= tan(hfov/2) z_c`` and
 sight).
 
 The table is stored compactly for the solvers: points that the same set of (camera, pose) pairs
-sees are merged into one *class* whose weight is the sum of its points' weights (this is
-exact for every objective here: coverage depends on a point only through that set), and the
+sees are merged into one *class* whose weight is the sum of its points' weights (exact for every
+objective here: coverage depends on a point only through that set; sets are compared by two
+independent 64-bit random signatures, a false merge needs both to collide, p < 1e-28), and the
 class that no pose sees is dropped (it only counts in the total).
 """
 

@@ -29,8 +29,10 @@ def run_demo(out: str | Path, *, resume: bool = False) -> dict[str, Any]:
     cfg = load_config(demo_config_path())
     cfg = dataclasses.replace(cfg, state_dir=out / "state")
     with Session(cfg) as session:
+        # The truth the calibration stages are scored against: the rig before any head moves.
+        truth_before = session.world.ground_truth()
         run = run_rig(cfg, resume=resume, session=session)
-        report = build_report(cfg, session, run["results"], out)
+        report = build_report(cfg, truth_before, session.world.ground_truth(), run["results"])
     report["rrd"] = str(write_rrd(cfg, out / "demo.rrd"))
     report["seconds"] = round(time.monotonic() - t0, 2)
     write_json(out / "report.json", report)

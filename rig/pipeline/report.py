@@ -12,7 +12,6 @@ from calibrate.extrinsics_file import read_extrinsics
 from calibrate.model_error import model_error
 from rig.config import RigConfig
 from rig.pipeline import stage_intrinsics
-from rig.pipeline.session import Session
 from rig.pipeline.stage_verify import rotation_error_deg
 from track.gauge import align_rigid
 
@@ -101,10 +100,10 @@ def _slat(result: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
             "detections": result.get("detections")}
 
 
-def build_report(cfg: RigConfig, session: Session, results: dict[str, Any],
-                 out: Path) -> dict[str, Any]:
-    """Score the finished stages against ``session.world``'s ground truth."""
-    truth = session.world.ground_truth()
+def build_report(cfg: RigConfig, truth: dict[str, Any], truth_after: dict[str, Any],
+                 results: dict[str, Any]) -> dict[str, Any]:
+    """Score the finished stages against the simulator's ground truth: ``truth`` as the rig
+    was calibrated (heads at their starting angles), ``truth_after`` once the heads moved."""
     root = cfg.state_dir
     report: dict[str, Any] = {
         "intrinsics": _intrinsics(root, truth) if "intrinsics" in results else {},
@@ -130,6 +129,13 @@ def build_report(cfg: RigConfig, session: Session, results: dict[str, Any],
         v = results["verify"]
         report["verify"] = {"rot_err_deg_max": v["rot_err_deg_max"], "verified": v["verified"],
                             "cameras": v["cameras"]}
+    if "apply" in results:
+        # How far the poses the rig now believes (kinematics at the measured angles) are from
+        # where the simulated cameras really point.
+        ext = read_extrinsics(root / "apply" / "extrinsics.json")
+        errs = {n: rotation_error_deg(p.R_cam_world, np.asarray(truth_after["cameras"][n]["R"]))
+                for n, p in ext.cameras.items()}
+        report["heads"]["pose_rot_err_deg_max"] = max(errs.values()) if errs else None
     if "heads" in results:
         report["kinematics"] = results["heads"]["heads"]
     return report

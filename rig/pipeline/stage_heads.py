@@ -26,14 +26,24 @@ from rig.progress import progress
 
 log = logging.getLogger("rig.pipeline")
 
-# (pan, tilt) joint offsets visited, degrees: both joints move, none alone at its limit.
-SAMPLES_DEG = [(0, 0), (-12, 0), (12, 0), (0, -8), (0, 8), (-10, 6), (10, -6)]
+# (pan, tilt) joint offsets visited, degrees: both joints move over much of their range (the
+# model is extrapolated less), yet every view keeps enough of the map in sight.
+SAMPLES_DEG = [(0, 0), (-24, 0), (24, 0), (0, -12), (0, 12), (-16, 9), (16, -9), (-14, -10),
+               (14, 10)]
 
 
 def inputs(options: dict[str, Any]) -> Any:
     cfg = options["config"]
     return {"heads": {n: [h.bus, h.pan_id, h.tilt_id, h.pan, h.tilt] for n, h in
                       cfg.heads.items()}, "samples": SAMPLES_DEG}
+
+
+def _within(head, pan_rad: float, tilt_rad: float) -> tuple[float, float]:
+    """The angles moved inside the head's joint limits (a sample near a limit still counts)."""
+    lim = head.limits_rad()
+    margin = math.radians(0.5)
+    return (min(max(pan_rad, lim["pan"][0] + margin), lim["pan"][1] - margin),
+            min(max(tilt_rad, lim["tilt"][0] + margin), lim["tilt"][1] - margin))
 
 
 def run(ctx: Context) -> dict[str, Any]:
@@ -46,8 +56,8 @@ def run(ctx: Context) -> dict[str, Any]:
     misses: dict[str, int] = {n: 0 for n in cams}
     try:
         for dp, dt in progress(SAMPLES_DEG, "head kinematics", total=len(SAMPLES_DEG)):
-            moves = [(h, start[n][0] + math.radians(dp), start[n][1] + math.radians(dt))
-                     for n, h in cams.items()]
+            moves = [(h, *_within(h, start[n][0] + math.radians(dp),
+                                  start[n][1] + math.radians(dt))) for n, h in cams.items()]
             measured = move_heads(moves)
             for (n, _), (pan, tilt) in zip(cams.items(), measured):
                 i = intr[n]

@@ -32,6 +32,7 @@ from track.slat import solve
 
 log = logging.getLogger("rig.pipeline")
 
+BORDER_PX = 12   # detections this close to the image border are dropped
 # Columns (0,-1,0), (0,0,-1), (1,0,0): design section 3's SLAT R0.
 _R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
@@ -52,7 +53,10 @@ def _observe(session: Session) -> tuple[list[int], list[int], list[np.ndarray], 
     spec = MarkerSpec.parse(tr.marker)
     names = list(session.cameras)
     frames: dict[str, list[np.ndarray]] = {n: [] for n in names}
-    t0 = session.world.time_s if session.simulated else None
+    t0 = None
+    if session.simulated:
+        session.world.hide_screen()      # the person now carries the marker, not the screen
+        t0 = session.world.time_s
     for k in progress(range(tr.steps), "tracking the marker", total=tr.steps):
         if session.simulated:
             session.world.set_time(t0 + k * tr.step_s)
@@ -65,9 +69,12 @@ def _observe(session: Session) -> tuple[list[int], list[int], list[np.ndarray], 
         f = frames.pop(name)
         pick = np.linspace(0, len(f) - 1, min(len(f), 9)).round().astype(int)
         det = ChangeGatedMarker.from_frames([f[j] for j in pick], spec)
+        h, w = f[0].shape[:2]
         for k, img in enumerate(f):
             uv = det.detect(img)
-            if uv is not None:
+            # A marker cut by the image border has a biased centroid: leave it out.
+            if uv is not None and BORDER_PX <= uv[0] <= w - 1 - BORDER_PX \
+                    and BORDER_PX <= uv[1] <= h - 1 - BORDER_PX:
                 ts.append(k)
                 cs.append(i)
                 uvs.append(uv)

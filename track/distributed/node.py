@@ -100,6 +100,7 @@ class Node:
         self.own = next((k for k in self.cliques if name in layout.cliques[k]),
                         min(self.cliques))
         self.dropped_bad = 0
+        self.improper = 0            # end-of-step beliefs that had to fall back
         self._future: list[dict[str, Any]] = []
         self._dirty = True
         self._tree_key: tuple | None = None
@@ -149,8 +150,26 @@ class Node:
             self._exchange()
             return None
         for c in self.cliques.values():
-            c.belief = self._belief(c)
+            c.belief = self._valid_belief(c)
         return self.report()
+
+    def _valid_belief(self, c: _Clique) -> Canonical:
+        """The end-of-step belief, falling back to less when messages made it improper.
+
+        With too few epochs, neighbours' evidence can arrive relative to priors that no longer
+        match ours, and a linearised factor meant for one prior can leave another indefinite.
+        Then the node keeps the best proper belief it can vouch for: aligned prior and its own
+        evidence, else its own prior and evidence, else its prior (proper by induction).
+        """
+        a = self._aligned_prior(c)
+        full = self._belief(c, aligned=a)
+        if _is_pd(full):
+            return full
+        self.improper += 1
+        for b in (a + c.evidence, c.prior + c.evidence):
+            if _is_pd(b):
+                return b
+        return c.prior
 
     def _start_step(self, step: int) -> None:
         for c in self.cliques.values():
@@ -333,7 +352,16 @@ class Node:
         return {"node": self.name, "step": self.step,
                 "object_xy": None if xy is None else [float(v) for v in xy],
                 "cameras": cams, "sent": self.counters["sent"],
-                "sent_bytes": self.counters["sent_bytes"], "dropped_bad": self.dropped_bad}
+                "sent_bytes": self.counters["sent_bytes"], "dropped_bad": self.dropped_bad,
+                "improper": self.improper}
+
+
+def _is_pd(g: Canonical) -> bool:
+    try:
+        np.linalg.cholesky(g.lam)
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def _proper_part(delta: Canonical, prior: Canonical) -> Canonical:

@@ -66,6 +66,7 @@ class SlatModel:
         self.phi_step_rad = phi_step_rad
         self.gate_d2 = float(chi2.ppf(gate_prob, 2))
         self.phi_var = uniform_phi_var(N_PHI_INIT)
+        self.skipped = 0        # pixels not used because the linearisation failed
 
     def observations(self, sc: Scenario) -> dict[str, dict[int, np.ndarray]]:
         """camera -> step -> (n, 2) pixels, from the gauge's first row on (as the engine)."""
@@ -91,12 +92,18 @@ class SlatModel:
         factor = Canonical.empty()
         for k, o in enumerate(np.atleast_2d(uv)):
             local = prior + factor
-            if camera == self.gauge:
-                f = self._gauge_factor(local, o, first=(step == self.first_step and k == 0))
-            elif camera not in local:
-                f = self._first_factor(camera, o)
-            else:
-                f = self._hybrid_factor(local, camera, o)
+            try:
+                if camera == self.gauge:
+                    f = self._gauge_factor(local, o, first=(step == self.first_step and k == 0))
+                elif camera not in local:
+                    f = self._first_factor(camera, o)
+                else:
+                    f = self._hybrid_factor(local, camera, o)
+            except np.linalg.LinAlgError:
+                # an improper linearisation point (a node that lost track) or a degenerate
+                # posterior: the pixel is not used, as a gated one is not
+                self.skipped += 1
+                f = None
             if f is not None:
                 factor = factor + f
         return factor
@@ -132,24 +139,27 @@ class SlatModel:
             return None
 
     # ---- factors ----------------------------------------------------------------------------
-    def _pos_moments(self, local: Canonical, blocks: list[str]) -> tuple[np.ndarray, ...]:
+    def _pos_moments(self, local: Canonical, blocks: list[str], head: int = 2
+                     ) -> tuple[np.ndarray, ...]:
+        """Moments of the local vector: the first ``head`` entries of M, then ``blocks``."""
         mean, cov = local.moments()
         s = local.slices()
-        idx = np.concatenate([np.arange(s[OBJECT].start, s[OBJECT].start + 2)]
+        idx = np.concatenate([np.arange(s[OBJECT].start, s[OBJECT].start + head)]
                              + [np.arange(s[b].start, s[b].stop) for b in blocks])
         return mean[idx], cov[np.ix_(idx, idx)]
 
-    def _local_factor(self, names, dims, prior_mean, prior_cov, post_mean, post_cov):
-        """(post / prior) over (M_xy, blocks...), embedded in (M, blocks...)."""
+    def _local_factor(self, names, dims, prior_mean, prior_cov, post_mean, post_cov,
+                      head: int = 2):
+        """(post / prior) over (M[:head], blocks...), embedded in (M, blocks...)."""
         lam_post = np.linalg.inv(0.5 * (post_cov + post_cov.T))
         lam_prior = np.linalg.inv(0.5 * (prior_cov + prior_cov.T))
         n = post_mean.size
         eta = lam_post @ post_mean - lam_prior @ prior_mean
         lam = lam_post - lam_prior
-        d = 2 + n
-        E = np.zeros((d, n))          # local (M_x, M_y, rest) -> (M (4), rest)
-        E[0, 0] = E[1, 1] = 1
-        E[4:, 2:] = np.eye(n - 2)
+        d = OBJECT_DIM + n - head
+        E = np.zeros((d, n))          # local (M[:head], rest) -> (M (4), rest)
+        E[:head, :head] = np.eye(head)
+        E[OBJECT_DIM:, head:] = np.eye(n - head)
         return Canonical(tuple(names), tuple(dims), E @ eta, E @ lam @ E.T)
 
     def _gauge_factor(self, local: Canonical, o: np.ndarray, *, first: bool):
@@ -191,13 +201,18 @@ class SlatModel:
         return Canonical((OBJECT, camera), (OBJECT_DIM, ROP_DIM), eta, lam)
 
     def _hybrid_factor(self, local: Canonical, camera: str, o: np.ndarray):
-        m, P = self._pos_moments(local, [camera])
+        # track.kf.local_update("hybrid") takes the whole object state (the velocity follows
+        # the arc of the camera angle) then the ROP block: (M (4), C_i (5)), phi last
+        m, P = self._pos_moments(local, [camera], head=OBJECT_DIM)
+        np.linalg.cholesky(P)            # LinAlgError: not a proper linearisation point
         res = local_update("hybrid", self.models[camera], m, P, o, self.R, self.phi_step_rad)
         if not res.ok or res.d2 > self.gate_d2:
             return None
         pm = res.mean.copy()
-        pm[2 + PHI] = m[2 + PHI] + wrap(pm[2 + PHI] - m[2 + PHI])
-        return self._local_factor([OBJECT, camera], [OBJECT_DIM, ROP_DIM], m, P, pm, res.cov)
+        phi = OBJECT_DIM + PHI
+        pm[phi] = m[phi] + wrap(pm[phi] - m[phi])
+        return self._local_factor([OBJECT, camera], [OBJECT_DIM, ROP_DIM], m, P, pm, res.cov,
+                                  head=OBJECT_DIM)
 
 
 def _replace_position(local: Canonical, pos_mean: np.ndarray, pos_cov: np.ndarray) -> Canonical:
