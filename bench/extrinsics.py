@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -56,14 +57,16 @@ def run_scene(tag: str, n_cams: int, step_deg: float, ring: bool, frames: int,
     imgs = _frames(tag, R, t, frames, cache)
     names = [f"cam{c:02d}" for c in range(n_cams)]
     intr = {n: Intrinsics(n, SIZE, K, DIST) for n in names}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sol, stats = scene_extrinsics(dict(zip(names, imgs)), intr)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    load = os.getloadavg()[0]
     posed = [n for n in names if n in sol.poses]
     idx = [names.index(n) for n in posed]
     e = gauge_errors(np.array([sol.poses[n][0] for n in posed]),
                      np.array([sol.poses[n][1] for n in posed]), R[idx], t[idx])
     res = {"scene": tag, "cameras": n_cams, "posed": len(posed), "seconds": round(dt, 1),
+           "cpu_seconds": round(cpu, 1), "load_avg_1min": round(load, 1),
            "rot_median_deg": float(np.median(e["rot_deg"])),
            "rot_max_deg": float(np.max(e["rot_deg"])),
            "centre_max_pct_of_rig": float(100 * np.max(e["centre_rel"])),

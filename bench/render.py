@@ -46,15 +46,14 @@ def bench_scene(width: int, height: int, ss: int, frames: int) -> dict:
     for c in cams:
         world.render(c, supersample=ss)
     first = (time.perf_counter() - t0) / len(cams)
-    t0 = time.perf_counter()
-    n = 0
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(frames):
         world.render(cams[k % len(cams)], supersample=ss)
         world.advance()
-        n += 1
-    dt = (time.perf_counter() - t0) / n
+    dt = (time.perf_counter() - t0) / frames
+    cpu = (time.process_time() - c0) / frames
     return {"size": f"{width}x{height}", "supersample": ss, "first_frame_s": first,
-            "frame_s": dt, "fps": 1.0 / dt}
+            "frame_s": dt, "cpu_s": cpu, "fps": 1.0 / dt}
 
 
 def bench_plane(width: int, height: int, ss: int, frames: int) -> dict:
@@ -67,13 +66,14 @@ def bench_plane(width: int, height: int, ss: int, frames: int) -> dict:
     t0 = time.perf_counter()
     render_plane_view(tex, 0.001, R, t, K, dist, (width, height), supersample=ss)
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(frames):
         render_plane_view(tex, 0.001, R, t + np.array([0.001 * k, 0, 0]), K, dist, (width, height),
                           supersample=ss, noise_std=1.0, blur_px=0.7, seed=k)
     dt = (time.perf_counter() - t0) / frames
+    cpu = (time.process_time() - c0) / frames
     return {"size": f"{width}x{height}", "supersample": ss, "first_frame_s": first,
-            "frame_s": dt, "fps": 1.0 / dt}
+            "frame_s": dt, "cpu_s": cpu, "fps": 1.0 / dt}
 
 
 def main() -> None:
@@ -81,16 +81,19 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=12)
     args = ap.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.1f}")
-    print("| what | size | samples/px | first frame (s) | frame (s) | fps |")
-    print("|---|---|---|---|---|---|")
+          f"load average {os.getloadavg()[0]:.1f} at start")
+    print("| what | size | samples/px | first frame (s) | frame (s) | CPU per frame (s) | fps |")
+    print("|---|---|---|---|---|---|---|")
     rows = [("default scene", bench_scene(w, h, ss, args.frames))
             for (w, h) in ((640, 480), (1280, 720)) for ss in (1, 2)]
     rows += [("plane view (chessboard)", bench_plane(w, h, 3, max(3, args.frames // 3)))
              for (w, h) in ((640, 480), (1280, 720))]
+    print(f"# load average {os.getloadavg()[0]:.1f} at the end; fps = 1 / frame (wall clock), "
+          "CPU per frame = process CPU time (all threads)")
     for what, r in rows:
         print(f"| {what} | {r['size']} | {r['supersample']}x{r['supersample']} | "
-              f"{r['first_frame_s']:.2f} | {r['frame_s']:.3f} | {r['fps']:.1f} |")
+              f"{r['first_frame_s']:.2f} | {r['frame_s']:.3f} | {r['cpu_s']:.3f} | "
+              f"{r['fps']:.1f} |")
 
 
 if __name__ == "__main__":

@@ -85,6 +85,11 @@ def _local_affine(src: np.ndarray, dst: np.ndarray, tree: cKDTree, query: np.nda
     return sol[:, 2, :], np.transpose(sol[:, :2, :], (0, 2, 1))
 
 
+# Template blurs tried while learning (image pixels per template pixel), and over how many views.
+RATIO_CANDIDATES = (0.6, 0.75, 0.95, 1.2, 1.5, 1.9)
+RATIO_VIEWS = 5
+
+
 class PatternDetector:
     """Detects one :class:`~calibrate.pattern.Pattern` in frames (build once, call many times)."""
 
@@ -93,7 +98,7 @@ class PatternDetector:
                  ratio: float = 0.8, grid_px: float = 16.0, half_window: int = 5,
                  max_field_px: float = 0.3, max_points: int = 350, sift_octave: int = 1,
                  iterations: int = 8, fine_levels: tuple[int, ...] = (1,),
-                 converge_px: float = 1e-2) -> None:
+                 converge_px: float = 1e-2, pixel_ratio: float | None = None) -> None:
         self.pattern = pattern
         self.db = db if db is not None else load_db(pattern)
         # Matching stages: the coarse levels first (most views, small database); a screen
@@ -117,6 +122,36 @@ class PatternDetector:
         self.iterations = iterations
         self.converge_px = converge_px
         self.pyramid = PatternPyramid(pattern.image)
+        # The template must be about as blurred as this camera sees the screen (optics, focus,
+        # the sensor's pixel integration): None learns it from the first views.
+        self._ratio_votes: list[float] = []
+        if pixel_ratio is not None:
+            self.pyramid.pixel_ratio = pixel_ratio
+        self._ratio_fixed = pixel_ratio is not None
+
+    def _learn_pixel_ratio(self, grey: np.ndarray, cand: np.ndarray, cand_img: np.ndarray,
+                           cand_A: np.ndarray) -> None:
+        """Vote for the template blur whose alignment correlates best with this view; after
+        ``RATIO_VIEWS`` views the median vote is kept for good."""
+        rng = np.random.default_rng(len(self._ratio_votes))
+        sub = rng.choice(len(cand), min(len(cand), 120), replace=False)
+        best, best_ncc = self.pyramid.pixel_ratio, -np.inf
+        for r in RATIO_CANDIDATES:
+            self.pyramid.pixel_ratio = r
+            res = refine_points(grey, self.pyramid, cand[sub], cand_img[sub], cand_A[sub],
+                                half_window=self.half_window, iterations=self.iterations,
+                                converge_px=self.converge_px)
+            score = float(np.median(res.ncc[res.ok])) if res.ok.sum() >= 10 else -np.inf
+            if score > best_ncc:
+                best, best_ncc = r, score
+        self._ratio_votes.append(best)
+        self.pyramid.pixel_ratio = float(np.median(self._ratio_votes))
+        self._ratio_fixed = len(self._ratio_votes) >= RATIO_VIEWS
+
+    @property
+    def pixel_ratio(self) -> float:
+        """Image pixels per template pixel in use (see :class:`calibrate.refine.PatternPyramid`)."""
+        return self.pyramid.pixel_ratio
 
     def detect(self, frame: np.ndarray) -> PatternDetection:
         """Correspondences of the pattern in ``frame`` ((h, w) grey or (h, w, 3) BGR)."""
@@ -148,6 +183,8 @@ class PatternDetector:
         cand, cand_img, cand_A = self._guided_points(grey.shape, H, pat_pts, img_pts)
         if len(cand) == 0:
             return empty
+        if not self._ratio_fixed:
+            self._learn_pixel_ratio(grey, cand, cand_img, cand_A)
         res = refine_points(grey, self.pyramid, cand, cand_img, cand_A,
                             half_window=self.half_window, iterations=self.iterations,
                             converge_px=self.converge_px)

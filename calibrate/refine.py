@@ -8,10 +8,10 @@ gain and offset for the screen's brightness and contrast (the paper's patch norm
     I(q) ~ a * T_L(P_L + B (q - v)) + b        for image pixels q in a window around v
 
 ``T_L`` is the pattern at the (third-octave, area-filtered) level whose pixels are closest to
-0.75 image pixels — about as blurred as the camera sees the screen — sampled bilinearly, ``B`` (2, 2) maps image offsets to level-L pattern
-offsets. The image is only read at integer pixels, so no interpolation bias enters the
-measurement; the known pattern is the one that is resampled. Gauss-Newton over all points at
-once (vectorised), pixel centres as in OpenCV.
+0.75 image pixels (about as blurred as the camera sees the screen), sampled bilinearly;
+``B`` (2, 2) maps image offsets to level-L pattern offsets. The image is only read at integer
+pixels, so no interpolation bias enters the measurement; the known pattern is the one that is
+resampled. Gauss-Newton over all points at once (vectorised), pixel centres as in OpenCV.
 """
 
 from __future__ import annotations

@@ -148,26 +148,35 @@ def match_pair(fa: CameraFeatures, fb: CameraFeatures, Ka: np.ndarray, dista: np
 
 def match_all(feats: list[CameraFeatures], Ks: list[np.ndarray], dists: list[np.ndarray], *,
               ratio: float = 0.8, thresh_px: float = 1.0, min_inliers: int = 30,
-              probe: int = 300, min_probe: int = 8,
+              probe: int = 300, min_probe: int = 8, max_neighbours: int = 6,
               progress: Callable[[str, int, int], None] | None = None,
               ) -> dict[tuple[int, int], np.ndarray]:
-    """Verified matches of every camera pair that has at least ``min_inliers``.
+    """Verified matches of camera pairs that have at least ``min_inliers``.
 
-    With many cameras most pairs share nothing; each pair is first probed with the ``probe``
-    strongest descriptors of both (exact matching, ratio test), and fully matched only when
-    ``min_probe`` of those agree.
+    With many cameras most pairs share nothing, and matching all of them fully costs
+    O(n^2). Each pair is first probed with the ``probe`` strongest descriptors of both
+    (exact matching, ratio test); a pair is matched fully when it has ``min_probe`` probe
+    matches and is among the ``max_neighbours`` best-probed pairs of one of its cameras.
+    With up to ``max_neighbours + 1`` cameras every pair is matched fully.
     """
-    pairs = list(itertools.combinations(range(len(feats)), 2))
-    probes = [_probe(f, probe) for f in feats]
+    n = len(feats)
+    pairs = list(itertools.combinations(range(n), 2))
+    if n <= max_neighbours + 1:
+        todo = pairs
+    else:
+        probes = [_probe(f, probe) for f in feats]
+        score = np.zeros((n, n), int)
+        for a, b in pairs:
+            score[a, b] = score[b, a] = len(_ratio_matches(probes[a], probes[b], ratio, True))
+        best = np.argsort(-score, axis=1)[:, :max_neighbours]
+        todo = [(a, b) for a, b in pairs if score[a, b] >= min_probe
+                and (b in best[a] or a in best[b])]
     out = {}
-    for k, (a, b) in enumerate(pairs):
-        if len(feats) > 3 and len(_ratio_matches(probes[a], probes[b], ratio, True)) < min_probe:
-            m = np.zeros((0, 2), int)
-        else:
-            m = match_pair(feats[a], feats[b], Ks[a], dists[a], Ks[b], dists[b], ratio=ratio,
-                           thresh_px=thresh_px, min_inliers=min_inliers)
+    for k, (a, b) in enumerate(todo):
+        m = match_pair(feats[a], feats[b], Ks[a], dists[a], Ks[b], dists[b], ratio=ratio,
+                       thresh_px=thresh_px, min_inliers=min_inliers)
         if len(m):
             out[(a, b)] = m
         if progress:
-            progress("matching", k + 1, len(pairs))
+            progress("matching", k + 1, len(todo))
     return out

@@ -68,7 +68,7 @@ def pair_counts(tracks: Tracks) -> dict[tuple[int, int], int]:
 
 
 def choose_triplets(tracks: Tracks, *, min_pair: int = 30, min_triple: int = 20,
-                    per_camera: int = 4) -> list[tuple[tuple[int, int, int], int]]:
+                    per_camera: int = 3) -> list[tuple[tuple[int, int, int], int]]:
     """Triplets of cameras sharing at least ``min_triple`` three-view tracks, best first.
 
     Only triplets whose three pairs each share ``min_pair`` tracks are counted, and each camera

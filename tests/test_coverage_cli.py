@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 import time
 from pathlib import Path
 
@@ -28,7 +29,7 @@ HEADS = {"h0": ((0.2, 0.2, 2.5), math.radians(45)), "h1": ((5.8, 0.2, 2.5), math
          "h2": ((3.0, 3.8, 2.5), math.radians(-90))}
 
 
-def _rig(tmp: Path, bus_name: str, tilt_limits=(-40.0, 40.0)) -> Path:
+def _rig(tmp: Path, bus_name: str, tilt_limits=(-40.0, 40.0), offset=None) -> Path:
     """A 3-head simulated rig config with intrinsics and metric extrinsics in its state."""
     bus = f"dxlsim://?ids=1,2,3,4,5,6&name={bus_name}&speed=20"
     lines = ["[rig]", 'name = "covtest"', 'state_dir = "state"', "[room]", "min = [0, 0, 0]",
@@ -44,12 +45,16 @@ def _rig(tmp: Path, bus_name: str, tilt_limits=(-40.0, 40.0)) -> Path:
     cfg = tmp / "rig.toml"
     cfg.write_text("\n".join(lines) + "\n")
     K = np.array([[400.0, 0, 319.5], [0, 400.0, 239.5], [0, 0, 1]])
-    poses = {}
-    for i, (pos, yaw) in enumerate(HEADS.values()):
+    poses, kins = {}, {}
+    for i, (head, (pos, yaw)) in enumerate(HEADS.items()):
         write_intrinsics(tmp / "state" / "intrinsics" / f"cam{i}.json",
                          Intrinsics(f"cam{i}", (640, 480), K, np.zeros(5)))
-        kin = HeadKinematics.ideal(position_m=pos, yaw_rad=yaw, pitch_rad=math.radians(25))
+        kin = HeadKinematics.ideal(position_m=pos, yaw_rad=yaw, pitch_rad=math.radians(25),
+                                   camera_offset_m=offset or (0.0, 0.0, 0.0))
+        kins[head] = kin.to_dict()
         poses[f"cam{i}"] = CameraPose(*kin.rt_cam_world(0.0, 0.0))
+    if offset is not None:
+        write_json(tmp / "kinematics.json", {"heads": kins})
     write_extrinsics(tmp / "state" / "extrinsics" / "extrinsics.json",
                      Extrinsics(poses, "metric", 0.3))
     return cfg
@@ -77,17 +82,28 @@ def test_plan_cli_writes_a_checked_plan(tmp_path):
     assert (tmp_path / "cov.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_plan_cli_bad_input(tmp_path):
+def _rig_inproc(capsys, *args) -> subprocess.CompletedProcess:
+    """``rig ARGS`` in this process (fast; the subprocess tests cover start-up)."""
+    from rig.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(list(args), code, out.out, out.err)
+
+
+def test_plan_cli_bad_input(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     doc = {"format": "rig-coverage-instance", "version": 1,
            "room": {"min": [0, 0, 0], "max": [1, 1, 1]}, "grid_spacing": -1, "min_cameras": 1,
            "cameras": {}}
     write_json(bad, doc)
-    assert_one_line_error(run_rig("plan", bad, "--out", tmp_path / "p.json"), 2, "grid_spacing")
+    rig = lambda *a: _rig_inproc(capsys, *a)  # noqa: E731
+    assert_one_line_error(rig("plan", bad, "--out", tmp_path / "p.json"), 2, "grid_spacing")
     (tmp_path / "trunc.json").write_text('{"format": "rig-coverage-inst')
-    assert_one_line_error(run_rig("plan", tmp_path / "trunc.json", "--out", tmp_path / "p.json"),
+    assert_one_line_error(rig("plan", tmp_path / "trunc.json", "--out", tmp_path / "p.json"),
                           2, "invalid JSON")
-    assert_one_line_error(run_rig("plan", "--out", tmp_path / "p.json"), 2, "INSTANCE")
+    assert_one_line_error(rig("plan", "--out", tmp_path / "p.json"), 2, "INSTANCE")
     assert not (tmp_path / "p.json").exists()
 
 
@@ -158,7 +174,7 @@ def test_plan_from_rig_and_apply_on_simulated_heads(tmp_path):
         remove_bus("cov_apply")
 
 
-def test_apply_refuses_unreachable_plan_and_moves_nothing(tmp_path):
+def test_apply_refuses_unreachable_plan_and_moves_nothing(tmp_path, capsys):
     cfg = _rig(tmp_path, "cov_limits", tilt_limits=(-5.0, 5.0))
     try:
         plan = {"poses": {"cam0": {"pan_deg": 0.0, "tilt_deg": 0.0},
@@ -172,11 +188,12 @@ def test_apply_refuses_unreachable_plan_and_moves_nothing(tmp_path):
         assert ext_path.read_bytes() == before
         bus = get_bus("cov_limits")
         assert all(abs(bus.servo(s).present_position_rad()) < 1e-9 for s in range(1, 7))
-        proc = run_rig("apply", tmp_path / "plan.json", "--rig", cfg)
+        proc = _rig_inproc(capsys, "apply", tmp_path / "plan.json", "--rig", cfg)
         assert_one_line_error(proc, 2, "cam1")
         # a plan missing a camera is bad input too
         write_json(tmp_path / "p2.json", {"poses": {"cam0": {"pan_deg": 0, "tilt_deg": 0}}})
-        assert_one_line_error(run_rig("apply", tmp_path / "p2.json", "--rig", cfg), 2, "cam1")
+        proc = _rig_inproc(capsys, "apply", tmp_path / "p2.json", "--rig", cfg)
+        assert_one_line_error(proc, 2, "cam1")
     finally:
         remove_bus("cov_limits")
 
@@ -192,3 +209,30 @@ def test_apply_bus_failure_writes_nothing(tmp_path):
     proc = run_rig("apply", tmp_path / "plan.json", "--rig", cfg)
     assert_one_line_error(proc, 1)
     assert ext_path.read_bytes() == before
+
+
+def test_plan_and_apply_through_a_calibrated_head_model(tmp_path):
+    """A camera 6 cm off the pan axis: plan and apply both go through the given kinematics."""
+    cfg = _rig(tmp_path, "cov_kin", offset=(0.06, 0.0, 0.04))
+    try:
+        kin_path = tmp_path / "kinematics.json"
+        inst = instance_from_rig(cfg, kinematics=kin_path)
+        from rig.coverage.solve import solve
+
+        plan = solve(inst, time_limit_s=2.0)
+        write_json(tmp_path / "plan.json", plan)
+        before = read_extrinsics(tmp_path / "state/extrinsics/extrinsics.json")
+        apply_plan(tmp_path / "plan.json", cfg, out=tmp_path / "moved.json", kinematics=kin_path)
+        ext = read_extrinsics(tmp_path / "moved.json")
+        moved = 0
+        for cam, p in plan["poses"].items():
+            want = pose_rotation(before.cameras[cam].R_cam_world, math.radians(p["pan_deg"]),
+                                 math.radians(p["tilt_deg"]))[2]
+            got = ext.cameras[cam].R_cam_world[2]
+            assert math.degrees(math.acos(min(1.0, want @ got))) < 1.0
+            shift = np.linalg.norm(ext.cameras[cam].centre_world - before.cameras[cam].centre_world)
+            assert shift < 0.15                        # the centre swings with the offset
+            moved += shift > 1e-3
+        assert moved >= 1
+    finally:
+        remove_bus("cov_kin")

@@ -18,7 +18,8 @@ from rig.coverage.visibility import build_table
 
 CASES = [
     dict(seed=0), dict(seed=1, boxes=3), dict(seed=2, weighted=True),
-    dict(seed=3, M=2), dict(seed=4, M=2, boxes=2, weighted=True), dict(seed=5, n_cams=4, M=3),
+    dict(seed=3, M=2), dict(seed=4, M=2, boxes=2, weighted=True),
+    dict(seed=5, n_cams=4, M=3, n_tilt=2),
 ]
 
 
@@ -108,7 +109,7 @@ def test_time_limit_is_respected():
 
 
 def test_m2_surrogate_greedy_beats_nothing():
-    inst = tiny_instance(7, n_cams=4, M=2)
+    inst = tiny_instance(7, n_cams=4, M=2, n_tilt=2)
     T = build_table(inst)
     _choice, value, _ = solve_heuristic(T, 0.5)
     best, _ = brute_force(inst)

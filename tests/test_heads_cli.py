@@ -137,3 +137,19 @@ def test_help_teaches_with_examples(capsys):
         with pytest.raises(SystemExit) as exc:
             main(args)
         assert exc.value.code == 0 and needle in capsys.readouterr().out
+
+
+def test_reboot_clears_a_hardware_error(capsys):
+    from heads_helpers import sim_url
+
+    from mocks.dxlsim import registry
+
+    url, name = sim_url("1,2", hwerr="2:overload@0")
+    try:
+        assert main(["heads", "reboot", "--port", url, "--id", "2", "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out == [{"id": 2, "cleared": ["overload"], "torque": False}]
+        sim = registry.get_bus(name)
+        assert sim.servo(2).hardware_error == 0 and not sim.servo(2).torque
+    finally:
+        registry.remove_bus(name)

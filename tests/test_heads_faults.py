@@ -188,3 +188,22 @@ def test_bus_is_thread_compatible_with_the_world_reader():
         assert seen[0] == pytest.approx(0.0) and max(seen) == pytest.approx(D(45), abs=D(0.1))
         assert seen == sorted(seen)
         _safe(sim)
+
+
+def test_termios_error_from_a_vanished_port_is_handled(monkeypatch):
+    """pyserial's reset_input_buffer lets termios.error (not an OSError) escape on a dead fd."""
+    import termios
+
+    with sim_bus("1,2") as (bus, sim):
+        real = bus.port.clearPort
+        calls = {"n": 0}
+
+        def dead_once():
+            calls["n"] += 1
+            if calls["n"] == 1:
+                raise termios.error(5, "Input/output error")
+            return real()
+        monkeypatch.setattr(bus.port, "clearPort", dead_once)
+        assert bus.ping(1).model == 1060
+        assert bus.stats.reopens == 1
+        _safe(sim)

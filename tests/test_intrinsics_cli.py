@@ -106,6 +106,13 @@ def test_pattern_command_and_pattern_intrinsics(tmp_path, capsys):
     assert np.allclose(intr.K, K_TRUE, atol=0.3)
     assert np.abs(intr.dist).max() < 2e-3
     assert intr.extra["views_used"] == 8 and intr.extra["rms_px"] < 0.05
+    # The same frames as a live camera, with the pattern page served (loopback) and driven.
+    capsys.readouterr()
+    assert main(["intrinsics", f"replay://{tmp_path / 'rec'}#cam0", "--live", "--display",
+                 "--camera", "cam0", "--target", str(pat), "--out", str(out), "--k3", "off"]) == 0
+    err = capsys.readouterr().err
+    assert "pattern page: http://127.0.0.1:" in err and "/t/" in err
+    assert np.allclose(read_intrinsics(out).K, K_TRUE, atol=0.5)
 
 
 def test_pattern_command_rejects_bad_sizes(tmp_path, capsys):

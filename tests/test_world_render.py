@@ -146,3 +146,23 @@ def test_box_slab_test_shows_the_right_face_from_outside_and_inside() -> None:
     room = Box(lo - [3, 0, 0], hi, _face_rects(lo - [3, 0, 0], hi), inside=True)
     img3 = render_primitives([room], R, t, K_SMALL, np.zeros(5), SIZE_SMALL, supersample=1)
     assert img3[round(K_SMALL[1, 2]), round(K_SMALL[0, 2])].tolist() == [0, 255, 0]
+
+
+def test_sensor_exposure_noise_and_blur_do_what_they_say() -> None:
+    tex = np.full((40, 40), 100, np.uint8)
+    args = (tex, 0.01, np.eye(3), np.array([-0.2, -0.2, 0.4]), K_SMALL, np.zeros(5),
+            SIZE_SMALL)
+    ideal = render_plane_view(*args, supersample=1)
+    centre = (slice(100, 140), slice(140, 180))
+    assert np.all(ideal[centre] == 100)
+    assert np.all(render_plane_view(*args, supersample=1, exposure=1.5)[centre] == 150)
+    noisy = render_plane_view(*args, supersample=1, noise_std=4.0, seed=1)[centre]
+    assert abs(noisy.astype(float).std() - 4.0) < 0.4 and abs(noisy.mean() - 100) < 0.5
+    assert not np.array_equal(noisy, render_plane_view(*args, supersample=1, noise_std=4.0,
+                                                       seed=2)[centre])
+    # Blur spreads the plane's edge over more pixels.
+    row = int(K_SMALL[1, 2])
+    sharp = np.count_nonzero(np.diff(ideal[row].astype(int)))
+    soft = np.count_nonzero(np.diff(render_plane_view(*args, supersample=1,
+                                                      blur_px=2.0)[row].astype(int)))
+    assert soft > sharp + 4

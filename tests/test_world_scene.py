@@ -155,3 +155,47 @@ facing = [3.8, 0.2, 2.2]''')
     w.hide_screen()
     assert w.screen_geometry()["T_world_screen"] is None
     assert all(p.name != "screen" for p in w.primitives())
+
+
+def test_disc_marker_is_rendered_where_it_projects(tmp_path: Path) -> None:
+    text = TINY_SCENE.replace('kind = "ball"', 'kind = "disc"')
+    w = World(load_scene(write_tiny_scene(tmp_path, text)))
+    w.set_time(4.0)
+    pos = w.marker_position()
+    R, t = w.camera_pose("cam0")
+    cam = w.camera_spec("cam0")
+    u, v = project_points(pos[None], R, t, cam.K, cam.dist)[0]
+    img = w.render("cam0", noise=False)
+    b, g, r = img[round(v), round(u)].astype(int)
+    assert r > 150 and g < 80 and b < 80
+    assert any(p.name == "marker" and type(p).__name__ == "Disc" for p in w.primitives())
+
+
+def test_unreadable_image_files_and_bad_screen_images_are_refused(tmp_path: Path,
+                                                                  world: World) -> None:
+    from drivers.errors import UsageError
+    from mocks.world.mip import Mip
+
+    text = TINY_SCENE + '\n[[planes]]\nname = "poster"\norigin = [1, 0.01, 2]\n' \
+        'axis_u = [1, 0, 0]\naxis_v = [0, 0, -1]\nsize_m = [0.5, 0.7]\nimage = "missing.png"\n'
+    with pytest.raises(FormatError, match="cannot read image") as err:
+        load_scene(write_tiny_scene(tmp_path, text))
+    assert err.value.field == "planes[0].image"
+    with pytest.raises(UsageError, match="uint8 grey or BGR"):
+        world.set_screen_image(np.zeros((4, 4), np.float32))
+    with pytest.raises(ValueError, match="uint8"):
+        Mip(np.zeros((4, 4, 2), np.uint8))
+
+
+def test_plane_with_an_image_file_shows_it(tmp_path: Path) -> None:
+    poster = np.zeros((70, 50, 3), np.uint8)
+    poster[:] = (0, 200, 0)
+    cv2.imwrite(str(tmp_path / "poster.png"), poster)
+    text = TINY_SCENE + '\n[[planes]]\nname = "poster"\norigin = [1.5, 2.99, 2.0]\n' \
+        'axis_u = [1, 0, 0]\naxis_v = [0, 0, -1]\nsize_m = [1.0, 1.4]\nimage = "poster.png"\n'
+    w = World(load_scene(write_tiny_scene(tmp_path, text)))
+    R, t = w.camera_pose("cam0")
+    cam = w.camera_spec("cam0")
+    u, v = project_points(np.array([[2.0, 2.99, 1.3]]), R, t, cam.K, cam.dist)[0]
+    b, g, r = w.render("cam0", noise=False)[round(v), round(u)].astype(int)
+    assert g > 100 and r < 30 and b < 30

@@ -106,3 +106,39 @@ def test_rig_intrinsics_on_a_simulated_recording_finds_the_true_camera(tmp_path:
     std = est["std"]
     for (i, j), name in (((0, 0), "fx"), ((1, 1), "fy"), ((0, 2), "cx"), ((1, 2), "cy")):
         assert abs(K[i, j] - K_true[i, j]) < 4 * std[name] + 0.05, name
+
+
+def test_intrinsics_of_a_scene_without_screen_is_refused(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    text = TINY_SCENE.replace('[screen]\nwidth_px = 640\nheight_px = 480\n'
+                              'pixel_pitch_mm = 0.5\nbezel_mm = 10.0\n', '')
+    assert "[screen]" not in text
+    scene = write_tiny_scene(tmp_path, text)
+    assert main(["-q", "simulate", str(scene), "--out", str(tmp_path / "o"), "--what",
+                 "intrinsics"]) == 2
+    assert "has no [screen]" in capsys.readouterr().err
+
+
+def test_simulate_shows_a_rig_pattern_on_the_lcd(tmp_path: Path) -> None:
+    pat = tmp_path / "pat"
+    assert main(["-q", "pattern", "--out", str(pat), "--width-px", "400", "--height-px", "300",
+                 "--pixel-pitch-mm", "0.6"]) == 0
+    scene = write_tiny_scene(tmp_path)
+    rec = tmp_path / "rec"
+    assert main(["-q", "simulate", str(scene), "--out", str(rec), "--what", "intrinsics",
+                 "--views", "2", "--cameras", "cam0", "--pattern",
+                 str(pat / "pattern.json")]) == 0
+    truth = json.loads((rec / "truth.json").read_text())
+    assert truth["target"] == str(pat / "pattern.json")
+    assert truth["board"] is None
+    assert truth["screen"]["width_px"] == 400 and truth["screen"]["pixel_pitch_m"] == 0.0006
+    # The pattern's centre pixel is seen where the recorded screen pose projects it.
+    pattern = cv2.imread(str(pat / "pattern.png"), cv2.IMREAD_COLOR)
+    view = truth["views"]["cam0"][0]
+    cam = truth["cameras"]["cam0"]
+    uv = project_points(np.array([[200 * 0.0006, 150 * 0.0006, 0.0]]),
+                        np.array(view["R_cam_screen"]), np.array(view["t_cam_screen"]),
+                        np.array(cam["K"]), np.array(cam["dist"]))[0]
+    frame = Recording(rec).read_image(Recording(rec).frames("cam0")[0])
+    assert 0 <= uv[0] < 160 and 0 <= uv[1] < 120
+    assert pattern.shape[:2] == (300, 400) and frame.shape[:2] == (120, 160)

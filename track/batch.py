@@ -9,7 +9,7 @@ on the sparse normal equations (analytic Jacobian, scipy's sparse LU): scipy's l
 with an LSMR trust region stalled on these long, badly conditioned trajectories.
 
 Non-convex, so it starts from the online KF's estimate, and uses the observations the KF's
-gate accepted; after converging, rows are re-gated on their residuals (chi-square, 2 dof) and
+gate accepted; after converging, every row is re-gated on its residual (chi-square, 2 dof) and
 the problem is solved again if the inlier set changed. Covariances: the inverse Gauss-Newton
 information at the optimum.
 """
@@ -131,7 +131,7 @@ def _residuals_jacobian(sc, models, rows, x, t0, T, col, gauge, nc):
 def _levenberg_marquardt(fun, x, max_iter: int):
     """Sparse Levenberg-Marquardt: solve (J'J + lam diag) dx = -J'r with a sparse LU."""
     r, J = fun(x)
-    cost, lam = 0.5 * r @ r, 1e-3
+    cost, lam = 0.5 * r @ r, 1.0     # cautious start: weakly seen cameras must not jump basins
     for _ in range(max_iter):
         H = (J.T @ J).tocsc()
         g = J.T @ r
@@ -148,7 +148,7 @@ def _levenberg_marquardt(fun, x, max_iter: int):
                 return x
         x, r, J = x + dx, r2, J2
         done = cost - c2 < 1e-10 * cost
-        cost, lam = c2, max(lam / 10, 1e-9)
+        cost, lam = c2, max(lam / 3, 1e-9)
         if done:
             break
     return x
@@ -166,13 +166,17 @@ def _solve_gated(sc, models, used, x, t0, t1, T, col, cams, gauge, gate_d2, max_
         # re-gate every row in range on its residual at the optimum
         cand = np.flatnonzero((sc.t >= t0) & (sc.t <= t1) & np.isin(sc.cam, [*cams, gauge]))
         rr = _obs_residuals(sc, models, cand, x, t0, T, col, gauge)
-        keep = np.zeros_like(used)
-        keep[cand] = np.sum(rr ** 2, axis=1) <= gate_d2
+        d2 = np.zeros(len(used))
+        d2[cand] = np.sum(rr ** 2, axis=1)
+        inrange = np.zeros_like(used)
+        inrange[cand] = True
+        # every row in range is re-gated at the optimum (rows the filter rejected come back
+        # when they fit), but never below 5 rows for a camera: a weakly seen camera would
+        # otherwise be left free to wander
+        keep = inrange & (d2 <= gate_d2)
         for c in [*cams, gauge]:
-            # a camera the optimum cannot explain at all keeps the filter's rows: dropping
-            # them all would leave it unconstrained rather than wrong
             sel = sc.cam == c
-            if keep[sel].sum() < 3:
+            if keep[sel].sum() < 5:
                 keep[sel] = used[sel]
         if np.array_equal(keep, used):
             break

@@ -85,6 +85,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     good_since_init = np.zeros(C, int)
     bad_since_init = np.zeros(C, int)
     bad_run = np.zeros(C, int)
+    rows_since_init: list[list[int]] = [[] for _ in range(C)]
     traj = np.full((T, 4), np.nan)
     times = np.zeros(T)
     reinit: list[int] = []
@@ -122,6 +123,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                 ok = backend.update(c, o, gate_d2)
                 accepted[r] = ok
                 if ok:
+                    rows_since_init[c].append(r)
                     good_since_init[c] += 1
                     bad_run[c] = 0
                 else:
@@ -129,6 +131,8 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     bad_run[c] += 1
                     if ((good_since_init[c] == 0 and bad_since_init[c] >= 2)
                             or bad_run[c] >= reset_after):
+                        # what the camera accepted since its (false) start is not evidence
+                        accepted[rows_since_init[c]] = False
                         backend.reset_camera(c)
                         initialised[c] = False
                         reinit.append(c)
@@ -145,6 +149,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
             backend.init_camera(c, uvm[0], uvm[1], phi_var)
             initialised[c] = accepted[r] = True
             good_since_init[c] = bad_since_init[c] = bad_run[c] = 0
+            rows_since_init[c] = [r]
         traj[step] = backend.object_mean()
         times[step] = time.perf_counter() - tic
         if progress is not None:

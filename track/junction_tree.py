@@ -120,9 +120,18 @@ def build_junction_tree(t: np.ndarray, cam: np.ndarray, n_cams: int, clique_size
     seen = sorted(set(int(c) for c in cam))
     if not seen:
         return JunctionTree(((),), ())
-    if strategy == "chain":
+    if strategy in ("chain", "spectral"):
         first = {c: int(t[cam == c].min()) for c in seen}
         order = [c for c in sorted(seen, key=lambda c: (first[c], c)) if c not in exclude]
+        if strategy == "spectral" and len(order) > 2:
+            # Fiedler order of the co-observation graph: strongly co-observing cameras
+            # end up next to each other
+            W = coobservation(t, cam, n_cams, window)[np.ix_(order, order)]
+            W = W + 1e-6
+            np.fill_diagonal(W, 0)
+            Lap = np.diag(W.sum(1)) - W
+            vec = np.linalg.eigh(Lap)[1][:, 1]
+            order = [order[k] for k in np.argsort(vec, kind="stable")]
         if len(order) <= clique_size:
             return JunctionTree((tuple(order),), ())
         cl = tuple(tuple(order[i:i + clique_size]) for i in range(len(order) - clique_size + 1))
@@ -130,7 +139,7 @@ def build_junction_tree(t: np.ndarray, cam: np.ndarray, n_cams: int, clique_size
         tree.check()
         return tree
     if strategy != "tree":
-        raise ValueError(f"strategy must be 'chain' or 'tree', got {strategy!r}")
+        raise ValueError(f"strategy must be 'chain', 'spectral' or 'tree', got {strategy!r}")
     root = int(cam[np.argmin(t)]) if root is None else root
     W = coobservation(t, cam, n_cams, window)[np.ix_(seen, seen)]
     # keep the graph connected: a tiny weight for temporal proximity between every pair

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import termios
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -49,6 +50,9 @@ __all__ = ["BusStats", "DxlBus", "ServoInfo"]
 
 log = logging.getLogger(__name__)
 
+# what a vanished port raises: pyserial's own errors, OS errors, and termios.error from
+# pyserial's unwrapped tcflush in reset_input_buffer
+_PORT_ERRORS = (serial.SerialException, OSError, termios.error)
 SCAN_BAUDS = (57600, 1000000, 115200, 2000000, 3000000, 4000000, 9600)
 _RETRY = (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT, sdk.COMM_PORT_BUSY, sdk.COMM_RX_FAIL)
 _ERR_DATA_LIMIT, _ERR_ACCESS, _ERR_CRC = 6, 7, 3
@@ -86,7 +90,7 @@ class DxlBus:
     def open(self) -> DxlBus:
         try:
             ok = self.port.openPort() and self.port.setBaudRate(self.baud)
-        except (serial.SerialException, OSError) as exc:
+        except _PORT_ERRORS as exc:
             raise DeviceNotFound(f"cannot open the port: {exc}", device=self.url) from None
         if not ok:
             raise DeviceNotFound(f"cannot open the port at {self.baud} bps", device=self.url)
@@ -96,7 +100,7 @@ class DxlBus:
         try:
             if self.port.is_open:
                 self.port.closePort()
-        except (serial.SerialException, OSError):
+        except _PORT_ERRORS:
             pass
 
     def __enter__(self) -> DxlBus:
@@ -121,7 +125,7 @@ class DxlBus:
                     self.stats.reopens += 1
                     log.warning("%s: port came back after: %s", self.url, exc)
                     return
-            except (serial.SerialException, OSError):
+            except _PORT_ERRORS:
                 pass
             if time.monotonic() > deadline:
                 raise DeviceCommError(f"port vanished and did not come back within "
@@ -148,7 +152,7 @@ class DxlBus:
                 self.stats.retries += 1
             try:
                 value, comm, error = fn()
-            except (serial.SerialException, OSError) as exc:
+            except _PORT_ERRORS as exc:
                 self._reopen(exc)
                 comm, text = sdk.COMM_TX_FAIL, str(exc)
                 continue
@@ -197,7 +201,7 @@ class DxlBus:
 
     def _settle(self) -> None:
         # a vanished port is handled by the next attempt
-        with contextlib.suppress(serial.SerialException, OSError):
+        with contextlib.suppress(*_PORT_ERRORS):
             sdk_fixes.settle(self.port, self._latency_ms())
 
     # -- servos and registers --------------------------------------------------------------
@@ -233,7 +237,7 @@ class DxlBus:
         with self._lock:
             try:
                 found, comm = self.ph.broadcastPing(self.port)
-            except (serial.SerialException, OSError) as exc:
+            except _PORT_ERRORS as exc:
                 self._reopen(exc)
                 found, comm = self.ph.broadcastPing(self.port)
         out = []

@@ -21,12 +21,12 @@ import cv2
 import numpy as np
 
 from mocks.world.mip import Mip
-from mocks.world.optics import project_points
+from mocks.world.optics import check_dist, project_points
 from mocks.world.rays import Rays, camera_rays
 
 __all__ = [
     "Box", "Disc", "Mip", "Rays", "Rect", "Sensor", "Sphere", "bounding_sphere", "camera_rays",
-    "project_points", "render_plane_view", "render_primitives",
+    "project_points", "render_layered", "render_plane_view", "render_primitives",
 ]
 
 
@@ -210,6 +210,12 @@ def render_primitives(
         r0, r1 = int(rays.starts[ta]), int(rays.starts[tb])
         _cast_chunk(prims, [h[ta:tb] for h in hits], rays, ta, r0, r1, R, centre,
                     colour[r0:r1])
+    return _finish(colour, rays, (w, h), s, channels, sensor)
+
+
+def _finish(colour: np.ndarray, rays: Rays, size: tuple[int, int], s: int, channels: int,
+            sensor: Sensor | None) -> np.ndarray:
+    w, h = size
     grid = np.empty_like(colour)
     grid[rays.order] = colour
     img = grid.reshape(h * s, w * s, 3)
@@ -220,11 +226,73 @@ def render_primitives(
     return _sense(img, sensor)
 
 
+def render_layered(
+    static_prims: list, dynamic_prims: list, R_cam_world: np.ndarray, t_cam_world: np.ndarray,
+    K: np.ndarray, dist: np.ndarray | list | None, image_size: tuple[int, int], *,
+    cache: dict, static_key: object, supersample: int = 2,
+    background: float | tuple[float, ...] = 0.0, channels: int = 3,
+    sensor: Sensor | None = None,
+) -> np.ndarray:
+    """:func:`render_primitives` of ``static_prims + dynamic_prims``, reusing the static layer.
+
+    A static camera looking at a static room while only a marker or a screen moves repeats the
+    same ray casts every frame. The static layer (colour and depth of every ray) is kept in
+    ``cache`` under the pose, the camera and ``static_key`` (change it whenever the static
+    primitives change); each frame then casts only the rays near the dynamic primitives and
+    keeps their hits that are nearer than the static depth. The result is the same image.
+    """
+    w, h = int(image_size[0]), int(image_size[1])
+    s = int(supersample)
+    rays = camera_rays(K, dist, (w, h), s)
+    R = np.asarray(R_cam_world, float)
+    t = np.asarray(t_cam_world, float).reshape(3)
+    centre = -R.T @ t
+    key = (static_key, R.tobytes(), t.tobytes(), np.asarray(K, float).tobytes(),
+           check_dist(dist).tobytes(), (w, h), s, np.asarray(background, np.float32).tobytes())
+    if cache.get("key") != key:
+        n = len(rays.valid)
+        colour = np.empty((n, 3), np.float32)
+        colour[:] = np.broadcast_to(np.asarray(background, np.float32), (3,))
+        depth = np.empty(n)
+        hits = [_tiles_hit(rays, R @ c + t, r) for c, r in map(bounding_sphere, static_prims)]
+        ntiles = len(rays.axis)
+        per_chunk = max(1, _CHUNK_RAYS // max(1, n // ntiles))
+        for ta in range(0, ntiles, per_chunk):
+            tb = min(ntiles, ta + per_chunk)
+            r0, r1 = int(rays.starts[ta]), int(rays.starts[tb])
+            _cast_chunk(static_prims, [hh[ta:tb] for hh in hits], rays, ta, r0, r1, R, centre,
+                        colour[r0:r1], depth[r0:r1])
+        cache.clear()
+        cache.update(key=key, colour=colour, depth=depth)
+    colour = cache["colour"].copy()
+    depth = cache["depth"].copy()
+    for p in dynamic_prims:
+        c_w, rad = bounding_sphere(p)
+        tiles = np.nonzero(_tiles_hit(rays, R @ c_w + t, rad))[0]
+        if len(tiles) == 0:
+            continue
+        idx = _local_index(rays.starts, tiles, 0)
+        idx = idx[rays.valid[idx]]
+        dc = rays.d_soa[:, idx]
+        D = tuple(dc[0] * float(R[0, k]) + dc[1] * float(R[1, k]) + dc[2] * float(R[2, k])
+                  for k in range(3))
+        tt = _hit(p, centre, D)
+        near = tt < depth[idx]
+        if not near.any():
+            continue
+        sel = idx[near]
+        depth[sel] = tt[near]
+        colour[sel] = _shade(p, centre, _take(D, np.nonzero(near)[0]), tt[near],
+                             rays.omega[sel])
+    return _finish(colour, rays, (w, h), s, channels, sensor)
+
+
 _CHUNK_RAYS = 1 << 16
 
 
 def _cast_chunk(prims: list, hits: list[np.ndarray], rays: Rays, ta: int, r0: int, r1: int,
-                R: np.ndarray, centre: np.ndarray, out: np.ndarray) -> None:
+                R: np.ndarray, centre: np.ndarray, out: np.ndarray,
+                depth_out: np.ndarray | None = None) -> None:
     # World directions as three contiguous component arrays: (N, 3) @ (3, 3) products are
     # slow in numpy, scaled sums of contiguous vectors are fast.
     dc = rays.d_soa[:, r0:r1]
@@ -253,6 +321,8 @@ def _cast_chunk(prims: list, hits: list[np.ndarray], rays: Rays, ta: int, r0: in
         if f is not None:
             face[sel] = f[closer]
     who[~rays.valid[r0:r1]] = -1
+    if depth_out is not None:
+        depth_out[:] = np.where(who >= 0, best, np.inf)
     omega = rays.omega[r0:r1]
     for k in np.unique(who):
         if k < 0:

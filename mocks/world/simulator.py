@@ -21,7 +21,7 @@ import numpy as np
 from drivers.errors import UsageError
 from drivers.kinematics import axis_angle, to_T
 from drivers.registry import DeviceUrl
-from mocks.world.render import Box, Disc, Mip, Rect, Sensor, Sphere, render_primitives
+from mocks.world.render import Box, Disc, Mip, Rect, Sensor, Sphere, render_layered
 from mocks.world.scene import CameraSpec, Scene, load_scene, resolve_scene_path, screen_pose
 from mocks.world.textures import feature_texture
 
@@ -92,6 +92,9 @@ class World:
         self._lock = threading.Lock()
         self._warned: set[str] = set()
         self._statics = _static_prims(scene)
+        # Per camera, the cast of the static primitives from its last pose (see render_layered).
+        self._statics_version = 0
+        self._layers: dict[str, dict] = {}
         self._screen_image: np.ndarray | None = None
         self._screen_pitch_m: float | None = None
         self._screen_mip: Mip | None = None
@@ -281,6 +284,7 @@ class World:
     def add_primitive(self, prim: Rect | Sphere | Disc) -> None:
         """Put one more object (mocks.world.render primitive) into the scene, e.g. test dots."""
         self._statics.append(prim)
+        self._statics_version += 1
 
     def primitives(self) -> list:
         """Everything in the scene now (world coordinates)."""
@@ -320,10 +324,14 @@ class World:
                         noise_std=r.noise_std if noise else 0.0,
                         shot_noise=r.shot_noise if noise else 0.0,
                         rng=np.random.default_rng([self.scene.seed, idx, k]))
-        return render_primitives(self.primitives(), R, t, cam.K, cam.dist, cam.image_size,
-                                 supersample=supersample or r.supersample,
-                                 background=(0.0, 0.0, 0.0), channels=3 if cam.colour else 1,
-                                 sensor=sensor)
+        prims = self.primitives()
+        n_static = len(self._statics)
+        return render_layered(prims[:n_static], prims[n_static:], R, t, cam.K, cam.dist,
+                              cam.image_size, cache=self._layers.setdefault(camera, {}),
+                              static_key=self._statics_version,
+                              supersample=supersample or r.supersample,
+                              background=(0.0, 0.0, 0.0), channels=3 if cam.colour else 1,
+                              sensor=sensor)
 
     # -- ground truth ------------------------------------------------------------------------
     def ground_truth(self, camera: str | None = None) -> dict[str, Any]:

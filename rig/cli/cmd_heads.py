@@ -20,6 +20,7 @@ EXAMPLES = """examples:
   rig heads move --port /dev/ttyUSB0 --pan-id 1 --tilt-id 2 --pan 30 --tilt -15
   rig heads status --config rig.toml
   rig heads torque off --config rig.toml --head head0
+  rig heads reboot --port /dev/ttyUSB0 --id 2        # clears a hardware error (overload)
   rig sim-bus --ids 1,2 &   # then use the printed /dev/pts/N as --port
 
 --port takes a device path (/dev/ttyUSB0, /dev/pts/5) or a bus URL (dxl://..., dxlsim://...).
@@ -72,6 +73,17 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                     epilog="example: rig heads status --config rig.toml --json")
     port_args(q, False)
     _head_args(q)
+
+    q = add_command(hs, common, "reboot", func=run_reboot,
+                    help="reboot servos (clears a hardware error; torque comes back off)",
+                    description="Reboot servos: the way to clear a hardware error (overload, "
+                                "overheating, ...)\nafter fixing its cause. Torque is off "
+                                "afterwards unless --torque-on.",
+                    epilog="example: rig heads reboot --port /dev/ttyUSB0 --id 2")
+    port_args(q, True)
+    q.add_argument("--id", type=int, action="append", required=True, metavar="I",
+                   help="servo id (repeat for several)")
+    q.add_argument("--torque-on", action="store_true", help="switch torque on after the reboot")
 
     q = add_command(hs, common, "torque", func=run_torque, help="torque on/off",
                     description="Switch the torque of every configured head (or one) on or off.",
@@ -223,4 +235,17 @@ def run_torque(args: argparse.Namespace) -> int:
             PanTiltHead(bus, c).torque(on)
     emit(args, {"torque": on, "heads": [c.name for c in configs]},
          f"torque {args.state}: {', '.join(c.name for c in configs)}")
+    return 0
+
+
+def run_reboot(args: argparse.Namespace) -> int:
+    out = []
+    with _bus(args.port, args.baud, args.id[0]) as bus:
+        for sid in args.id:
+            before = bus.hardware_error(sid)
+            bus.recover(sid, torque=args.torque_on)
+            out.append({"id": sid, "cleared": list(before), "torque": args.torque_on})
+    emit(args, out, "\n".join(f"servo {r['id']}: rebooted (cleared: "
+                              f"{', '.join(r['cleared']) or 'nothing'}), torque "
+                              f"{'on' if r['torque'] else 'off'}" for r in out))
     return 0

@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="with --rig: folder of <camera>.json (default: the state folder's)")
     p.add_argument("--extrinsics", metavar="FILE",
                    help="with --rig: extrinsics JSON (default: the state folder's)")
+    p.add_argument("--kinematics", metavar="FILE",
+                   help='with --rig: head kinematics JSON {"heads": {"h0": {...}}} (default: '
+                        "ideal heads anchored on the calibrated poses)")
     p.add_argument("--picture", metavar="PNG",
                    help="also draw coverage before/after (top view) into this PNG")
     p.add_argument("--rerun", metavar="RRD",
@@ -45,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         from rig.coverage.from_rig import instance_from_rig
 
         instance = instance_from_rig(args.rig, intrinsics=args.intrinsics,
-                                     extrinsics=args.extrinsics)
+                                     extrinsics=args.extrinsics, kinematics=args.kinematics)
     elif args.instance:
         instance = read_instance(args.instance)
     else:

@@ -24,28 +24,14 @@ from calibrate.extrinsics_file import CameraPose, Extrinsics, read_extrinsics, w
 from drivers.dynamixel.head import PanTiltHead, move_heads
 from drivers.errors import FormatError, LimitError
 from drivers.files import read_json
-from drivers.kinematics import HeadKinematics
 from drivers.registry import open_device
 from drivers.validate import Where, mapping, number, require
 from rig.config import RigConfig, load_config
 from rig.coverage.from_rig import default_paths, joint_state
-from rig.coverage.head_ik import anchored_kinematics, joint_targets
+from rig.coverage.head_ik import anchored_kinematics, joint_targets, read_kinematics
 from rig.coverage.visibility import pose_rotation
 
-__all__ = ["apply_plan", "read_kinematics"]
-
-
-def read_kinematics(path: str | Path) -> dict[str, HeadKinematics]:
-    """``{"heads": {"h0": HeadKinematics.to_dict(), ...}}`` -> head name -> kinematics."""
-    at = Where(str(path))
-    doc = mapping(read_json(path, kind="kinematics file"), at)
-    out = {}
-    for name, d in mapping(require(doc, "heads", at), at / "heads").items():
-        try:
-            out[name] = HeadKinematics.from_dict(dict(mapping(d, at / "heads" / name)))
-        except (ValueError, TypeError) as exc:
-            raise (at / "heads" / name).error(str(exc)) from None
-    return out
+__all__ = ["apply_plan"]
 
 
 def _plan_poses(plan: Any, where: str) -> dict[str, tuple[float, float]]:

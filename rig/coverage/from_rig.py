@@ -25,8 +25,9 @@ import numpy as np
 from calibrate.extrinsics_file import CameraPose, Extrinsics, read_extrinsics
 from calibrate.intrinsics_file import Intrinsics, read_intrinsics, read_intrinsics_dir
 from drivers.errors import ConfigError, FormatError
+from drivers.kinematics import HeadKinematics
 from rig.config import RigConfig, load_config
-from rig.coverage.head_ik import anchored_kinematics, joint_targets
+from rig.coverage.head_ik import anchored_kinematics, joint_targets, read_kinematics
 from rig.coverage.instance import CoverageCamera, CoverageInstance
 from rig.coverage.visibility import (
     fov_from_intrinsics,
@@ -79,13 +80,16 @@ def _joint_limits_rad(cfg: RigConfig, head: str) -> dict[str, tuple[float, float
 
 
 def reachable_samples(cfg: RigConfig, head: str, extrinsics: Extrinsics, pose: CameraPose,
-                      tol_deg: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+                      tol_deg: float = 0.25, kin: HeadKinematics | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """(pans_deg, tilts_deg): the paper-angle grid, every combination of which the head can
-    point at within its joint limits (checked on the grid's border through the kinematics;
-    the ranges shrink towards the current pose until it holds)."""
+    point at within its joint limits (checked on the grid's border through the kinematics
+    ``kin``, default an ideal head anchored on ``pose``; the ranges shrink towards the current
+    pose until it holds)."""
     cov = cfg.coverage
     pan_at, tilt_at = joint_state(extrinsics, head)
-    kin = anchored_kinematics(pose, np.deg2rad(pan_at), np.deg2rad(tilt_at))
+    if kin is None:
+        kin = anchored_kinematics(pose, np.deg2rad(pan_at), np.deg2rad(tilt_at))
     limits = _joint_limits_rad(cfg, head)
     pan_rng = _limits(cfg, head, "pan", pan_at)
     tilt_rng = _limits(cfg, head, "tilt", tilt_at)
@@ -108,8 +112,11 @@ def reachable_samples(cfg: RigConfig, head: str, extrinsics: Extrinsics, pose: C
 
 
 def instance_from_config(cfg: RigConfig, intrinsics: dict[str, Intrinsics],
-                         extrinsics: Extrinsics) -> CoverageInstance:
-    """The coverage instance of rig ``cfg`` with its calibration."""
+                         extrinsics: Extrinsics,
+                         kinematics: dict[str, HeadKinematics] | None = None,
+                         ) -> CoverageInstance:
+    """The coverage instance of rig ``cfg`` with its calibration (``kinematics``: head name ->
+    calibrated head model, used to keep every candidate pose reachable)."""
     cov = cfg.coverage
     if extrinsics.scale != "metric":
         raise FormatError("the extrinsics have relative scale; coverage needs metres (calibrate "
@@ -132,7 +139,8 @@ def instance_from_config(cfg: RigConfig, intrinsics: dict[str, Intrinsics],
         if cc.head is None:
             pans = tilts = np.array([0.0])      # a fixed camera has one pose
         else:
-            pans, tilts = reachable_samples(cfg, cc.head, extrinsics, pose)
+            pans, tilts = reachable_samples(cfg, cc.head, extrinsics, pose,
+                                            kin=(kinematics or {}).get(cc.head))
         cams[name] = CoverageCamera(
             position=pose.centre_world, R0=pose.R_cam_world, hfov_rad=hfov, vfov_rad=vfov,
             range_m=range_m, pan_rad=np.deg2rad(pans), tilt_rad=np.deg2rad(tilts),
@@ -152,7 +160,8 @@ def instance_from_config(cfg: RigConfig, intrinsics: dict[str, Intrinsics],
 
 
 def instance_from_rig(config: str | Path, intrinsics: str | Path | None = None,
-                      extrinsics: str | Path | None = None) -> CoverageInstance:
+                      extrinsics: str | Path | None = None,
+                      kinematics: str | Path | None = None) -> CoverageInstance:
     """Load the config and its calibration files, then :func:`instance_from_config`."""
     cfg = load_config(config)
     intr_dir, ext_path = default_paths(cfg)
@@ -166,4 +175,5 @@ def instance_from_rig(config: str | Path, intrinsics: str | Path | None = None,
     if missing:
         found = read_intrinsics_dir(intr_dir)
         intr.update({n: found[n] for n in missing if n in found})
-    return instance_from_config(cfg, intr, read_extrinsics(ext_path))
+    kins = read_kinematics(kinematics) if kinematics else None
+    return instance_from_config(cfg, intr, read_extrinsics(ext_path), kins)

@@ -8,14 +8,17 @@ angles, within the limits, whose optical axis matches the planned one.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from calibrate.extrinsics_file import CameraPose
+from drivers.files import read_json
 from drivers.kinematics import HeadKinematics, to_T
+from drivers.validate import Where, mapping, require
 
-__all__ = ["anchored_kinematics", "joint_targets"]
+__all__ = ["anchored_kinematics", "joint_targets", "read_kinematics"]
 
 
 def anchored_kinematics(pose: CameraPose, pan_rad: float, tilt_rad: float) -> HeadKinematics:
@@ -56,3 +59,16 @@ def joint_targets(kin: HeadKinematics, R_target: np.ndarray, limits: Mapping[str
     R = kin.R_cam_world(q[0], q[1])
     err = float(np.arccos(np.clip(R[2] @ axis, -1.0, 1.0)))
     return float(q[0]), float(q[1]), err
+
+
+def read_kinematics(path: str | Path) -> dict[str, HeadKinematics]:
+    """``{"heads": {"h0": HeadKinematics.to_dict(), ...}}`` -> head name -> kinematics."""
+    at = Where(str(path))
+    doc = mapping(read_json(path, kind="kinematics file"), at)
+    out = {}
+    for name, d in mapping(require(doc, "heads", at), at / "heads").items():
+        try:
+            out[name] = HeadKinematics.from_dict(dict(mapping(d, at / "heads" / name)))
+        except (ValueError, TypeError) as exc:
+            raise (at / "heads" / name).error(str(exc)) from None
+    return out
