@@ -288,7 +288,16 @@ def _markdown(R: dict) -> str:
                 cells.append(f"{v['rms_m'] * 100:.2f} ({v['max_vs_central_m'] * 100:.2f}; "
                              f"{v['messages']:.1f})")
             L.append(f"| {E} | " + " | ".join(cells) + " |")
-        L += ["", "![Fig. 6b](distributed_fig6b.png)"]
+        conv = R["sweep"][f"0.0:{E_list[-1]}"]["max_vs_central_m"]
+        L += ["", "![Fig. 6b](distributed_fig6b.png)", "",
+              f"Converged (no loss, {E_list[-1]} epochs) the one-lap run is still "
+              f"{conv * 100:.2f} cm from the centralised BK result at its worst camera, and the "
+              "gap grows with the distance from the gauge: the nodes linearise every "
+              "observation of a step at the step's prior (they observe in parallel), while the "
+              "centralised engine conditions them one after another; without a loop closure "
+              "(one lap) nothing pulls the two estimates back together. The "
+              "distributed result is not worse against the truth (see the RMS columns). On two "
+              "laps (section 1) the loop closure brings the gap under 1 cm."]
     if "killed" in R:
         kill = R["killed"]
         L += ["", "## 3. A node killed mid-run (30 % loss, 20 epochs)", "",

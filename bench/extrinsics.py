@@ -73,6 +73,7 @@ def run_scene(tag: str, n_cams: int, step_deg: float, ring: bool, frames: int,
            "centre_median_pct_of_rig": float(100 * np.median(e["centre_rel"])),
            "rms_px": sol.rms_px, "unlinked": sol.unlinked,
            "rejected_triplets": len(sol.rejected), "stage_seconds": stats["seconds"],
+           "log": sol.log,
            "tracks": stats["tracks"], "observations": stats["observations"],
            "lk": stats.get("lk")}
     return res

@@ -74,6 +74,23 @@ def _ba(rec: Triplet, tracks: Tracks, *, outlier_px: float = 3.0, fixed=(0,),
     return out, info
 
 
+def _extend_points(rec: Triplet, tracks: Tracks) -> Triplet:
+    """``rec`` plus the DLT triangulation of tracks two of its cameras see that it lacks."""
+    pos = {c: i for i, c in enumerate(rec.cams)}
+    sel = np.isin(tracks.cam, rec.cams) & ~np.isin(tracks.track, rec.track_ids)
+    cnt = np.bincount(tracks.track[sel], minlength=tracks.n_tracks)
+    sel &= cnt[tracks.track] >= 2
+    if not sel.any():
+        return rec
+    cl = np.array([pos[c] for c in tracks.cam[sel]], int)
+    ids, pl = np.unique(tracks.track[sel], return_inverse=True)
+    X, ok = triangulate_many(rec.R, rec.t, cl, pl, tracks.xy_n[sel], len(ids))
+    track_ids = np.concatenate([rec.track_ids, ids[ok]])
+    Xall = np.concatenate([rec.X, X[ok]])
+    order = np.argsort(track_ids)
+    return Triplet(rec.cams, rec.R, rec.t, track_ids[order], Xall[order], rec.rms_px)
+
+
 def _resect(group: Triplet, tracks: Tracks, min_points: int, thresh_px: float
             ) -> tuple[Triplet, list[int]]:
     """Add cameras outside the group that see ``min_points`` of its points (PnP + RANSAC).
@@ -106,8 +123,9 @@ def _resect(group: Triplet, tracks: Tracks, min_points: int, thresh_px: float
                         np.concatenate([group.t, tvec.reshape(1, 3)]), group.track_ids, group.X,
                         group.rms_px)
         added.append(c)
-        # Triangulate what the new camera adds, so the next one can be resected from it.
-        group = _ba(group, tracks, loss_scale_px=thresh_px, outlier_px=3 * thresh_px)[0]
+        # Triangulate what the new camera adds, so the next one can be resected from it
+        # (one bundle adjustment over everything follows at the end).
+        group = _extend_points(group, tracks)
 
 
 def _why_unlinked(c: int, tracks: Tracks, pairs: dict, tri_cams: set, main: set,
@@ -168,6 +186,10 @@ def solve_tracks(
                        arbiter=arbiter)
     if progress:
         progress("registration", 1, 1)
+    if reg.group is None:
+        why = "; ".join(f"{'-'.join(tracks.cameras[c] for c in cams)}: {r}"
+                        for cams, r in reg.rejected[:3])
+        raise CalibrationError(f"every camera triplet was left out as inconsistent ({why})")
     group, info = _ba(reg.group, tracks, loss_scale_px=thresh_px, outlier_px=3 * thresh_px)
     group, resected = _resect(group, tracks, min_pair, thresh_px)
     if resected:

@@ -13,6 +13,7 @@ from distributed_helpers import LinearModel, chain_layout, reference_bk, ring_wo
 
 from track.distributed.faults import Crash, FaultPlan, Partition
 from track.distributed.simulate import simulate
+from track.distributed.spanning_tree import make_layout
 
 STEPS = range(48)
 
@@ -183,3 +184,13 @@ def test_malformed_messages_are_dropped_not_fatal(world):
         nd.receive(junk)
     assert nd.dropped_bad == 4
     assert nd.tick(3, 0, 3) is None
+
+
+def test_node_holding_two_adjacent_cliques_passes_locally(world):
+    names, _cams, obs, model, layout = world
+    two = make_layout(names, [list(c) for c in layout.cliques], list(layout.edges),
+                      owners=["c0", "c0", "c2", "c3", "c4"])
+    assert two.held_by("c0") == [0, 1]
+    ref = reference_bk(two, model, obs, STEPS)
+    res = simulate(two, model, obs, STEPS, epochs=10, plan=FaultPlan(loss=0.2, seed=8))
+    assert _max_diff_to_reference(res, ref) < 1e-8

@@ -182,3 +182,13 @@ def test_five_point_solver_failure_means_no_geometry(monkeypatch):
     rig = arc_rig(4, seed=10)
     rec = reconstruct_triplet(rig.tracks, (0, 1, 2))
     assert not rec.ok and "no essential matrix" in rec.reason
+
+
+def test_no_usable_triplet_is_a_calibration_error():
+    from drivers.errors import CalibrationError
+
+    rig = arc_rig(3, seed=11)
+    # Only two cameras share points: no triplet at all.
+    tr = rig.tracks.subset(rig.tracks.cam != 2)
+    with pytest.raises(CalibrationError, match="no consistent camera triplet"):
+        solve_tracks(tr)

@@ -87,7 +87,9 @@ def test_cli_sim_and_slat(tmp_path):
     write_scenario(scen, sc)
     assert read_scenario(scen).t.size == sc.t.size
     out = tmp_path / "poses.json"
-    run_rig("slat", scen, "--out", out, "--plot", tmp_path / "p.png", "-q", check=True)
+    run_rig("slat", scen, "--out", out, "--plot", tmp_path / "p.png", "--rerun",
+            tmp_path / "p.rrd", "-q", check=True)
+    assert (tmp_path / "p.rrd").stat().st_size > 1000
     doc = json.loads(out.read_text())
     assert set(doc["cameras"]) == {sc.camera_names[c] for c in set(sc.cam.tolist())}
     g = doc["cameras"][doc["gauge"]]
@@ -111,3 +113,35 @@ def test_cli_errors_are_one_line(tmp_path):
     assert p.returncode == 2 and "header" in p.stderr
     p = run_rig("slat", scen, "--out", tmp_path / "o.json", "--method", "nope")
     assert p.returncode == 2
+
+
+def test_camera_seen_once_is_a_ring(tmp_path):
+    sc, truth = small_tower()
+    names = sc.camera_names
+    gauge = int(sc.cam[0])
+    once = next(c for c in range(len(names)) if c != gauge and (sc.cam == c).sum() > 5)
+    rows = np.flatnonzero(sc.cam == once)
+    keep = np.ones(sc.t.size, bool)
+    keep[rows[1:]] = False
+    from track.scenario import Scenario
+
+    sub = Scenario(sc.object_height, sc.pixel_noise_std, sc.velocity_noise_std, sc.cameras,
+                   sc.t[keep], sc.cam[keep], sc.uv[keep])
+    res = run_kf(sub)
+    n = names[once]
+    assert np.sqrt(res.poses[n][1][2, 2]) > 1.0          # yaw unknown: about uniform
+    s = res.region_samples(n, 500)
+    m_anchor = res.rop[n][0][:2]
+    r = np.linalg.norm(s - m_anchor, axis=1)
+    # samples spread all round the anchor at nearly one radius: a ring, not a blob
+    ang = np.arctan2(*(s - m_anchor).T[::-1])
+    assert np.ptp(ang) > 5.0 and r.std() < 0.2 * r.mean()
+    # and the true camera lies on that ring
+    from track.gauge import truth_in_gauge
+
+    t = truth_in_gauge(truth, res.gauge)[n][:2]
+    assert abs(np.linalg.norm(t - m_anchor) - r.mean()) < 3 * r.std() + 0.1
+    from rig.viz_slat import plot_png
+
+    plot_png(tmp_path / "ring.png", res)
+    assert (tmp_path / "ring.png").stat().st_size > 1000

@@ -131,8 +131,9 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     bad_run[c] += 1
                     if ((good_since_init[c] == 0 and bad_since_init[c] >= 2)
                             or bad_run[c] >= reset_after):
-                        # what the camera accepted since its (false) start is not evidence
-                        accepted[rows_since_init[c]] = False
+                        if good_since_init[c] == 0:
+                            # a false start: its first detection is not evidence
+                            accepted[rows_since_init[c]] = False
                         backend.reset_camera(c)
                         initialised[c] = False
                         reinit.append(c)

@@ -64,7 +64,7 @@ def unscented_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.n
     """Plain UKF conditioning: approximate p(x, O) by quadrature, then instantiate O = obs."""
     pts, w = sigma_points(mean, cov, kappa)
     Y, valid = h(pts)
-    if not np.all(valid):
+    if not (np.all(valid) and np.all(np.isfinite(Y))):
         return LocalUpdate(False, None, None, np.inf)
     y = w @ Y
     dY = Y - y
@@ -168,9 +168,11 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=()):
     pts[:, :, r_idx] = mu_r[:, None, :] + Z[None]
     pts[:, :, p] = phis[:, None]
     Y, valid = h(pts)                                            # (J, m, 2), (J, m)
-    comp_ok = valid.all(axis=1)
+    comp_ok = valid.all(axis=1) & np.isfinite(Y).all(axis=(1, 2))
     if not comp_ok.any():
         return None
+    # components with a point behind the camera get weight 0; keep their numbers finite
+    Y = np.where(comp_ok[:, None, None], Y, 0.0)
     y = np.einsum("m,jmk->jk", w, Y)
     dY = Y - y[:, None, :]
     S = np.einsum("m,jmk,jml->jkl", w, dY, dY) + R               # (J, 2, 2)

@@ -78,6 +78,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 setattr(args, k, False)
         if args.quiet:
             logging.getLogger().setLevel(logging.WARNING)
+            from rig.progress import set_quiet
+
+            set_quiet(True)
         if not getattr(args, "func", None):
             parser.print_help()
             return 2

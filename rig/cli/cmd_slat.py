@@ -81,8 +81,11 @@ def run(args: argparse.Namespace) -> int:
     if args.distributed:
         from rig.distributed import run_distributed
 
-        return run_distributed(scenario, loss=args.loss, epochs=args.epochs,
-                               clique_size=args.clique_size, out=args.out) or 0
+        result = run_distributed(scenario, loss=args.loss, epochs=args.epochs,
+                                 clique_size=args.clique_size, out=args.out)
+        emit(args, {k: v for k, v in result.items() if k != "cameras"},
+             f"distributed SLAT over {len(result.get('cameras', {}))} nodes; wrote {args.out}")
+        return 0
     from track.slat import solve
     from track.stopping import status
 

@@ -36,7 +36,7 @@ def stages() -> list[Stage]:
               inputs=stage_heads.inputs),
         Stage("slat", stage_slat.run, needs=("intrinsics", "extrinsics"),
               inputs=stage_slat.inputs),
-        Stage("plan", stage_plan.run, needs=("intrinsics", "extrinsics", "slat"),
+        Stage("plan", stage_plan.run, needs=("intrinsics", "extrinsics", "heads", "slat"),
               inputs=stage_plan.inputs),
         Stage("apply", stage_apply.run, needs=("plan", "heads"), inputs=stage_apply.inputs),
         Stage("verify", stage_verify.run, needs=("apply",), inputs=stage_verify.inputs),

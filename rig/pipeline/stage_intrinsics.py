@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import numpy as np
 
 from calibrate.intrinsics import LiveCalibration, View, calibrate_views, select_views
 from calibrate.intrinsics_file import Intrinsics, read_intrinsics, write_intrinsics
@@ -23,13 +24,14 @@ from calibrate.targets import PatternTarget, parse_target
 from calibrate.views import detector_for
 from drivers.errors import CalibrationError, UsageError
 from drivers.files import write_bytes
+from drivers.kinematics import axis_angle, to_T
 from rig.pipeline.runner import Context
 from rig.pipeline.session import Session
 from rig.progress import progress
 
 log = logging.getLogger("rig.pipeline")
 
-VIEWS_SIM = 24          # screen poses shown to each simulated camera
+VIEWS_SIM = 30          # screen poses shown to each simulated camera
 LIVE_TIMEOUT_S = 300.0  # a real camera: give up after this long without a good calibration
 MAX_VIEWS = 40
 
@@ -69,11 +71,44 @@ def _keep(work: Path, camera: str, k: int, image) -> None:
             write_bytes(work / "sweeps" / f"{camera}_{k}.jpg", jpg.tobytes())
 
 
+def screen_poses(world, camera: str, n: int, seed: int, *, fill: tuple[float, float] = (0.3, 0.7),
+                 tilt_deg: tuple[float, float] = (10.0, 40.0), span: float = 0.95
+                 ) -> list[np.ndarray]:
+    """Where the simulated person holds the screen: ``n`` poses (4, 4) ``T_world_screen``.
+
+    The screen's centre is on the ray of a pixel drawn over the central ``span`` of the image
+    (so the views reach the corners, where distortion is largest), at the distance where it
+    covers ``fill`` of the image width, turned ``tilt_deg`` away from facing the camera about a
+    random in-plane axis and rolled up to 15 deg, upright as the camera sees it.
+    """
+    R, t = world.camera_pose(camera)
+    c = -R.T @ t
+    spec = world.camera_spec(camera)
+    K, (w, h) = spec.K, spec.image_size
+    geo = world.screen_geometry()
+    p = geo["pixel_pitch_m"]
+    W, H = geo["width_px"] * p, geo["height_px"] * p
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        d = W * K[0, 0] / (rng.uniform(*fill) * w)
+        u, v = (rng.uniform((1 - span) / 2, (1 + span) / 2, 2) * (w, h))
+        ray = np.array([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], 1.0])
+        centre = c + R.T @ (ray / np.linalg.norm(ray) * d)
+        az = rng.uniform(0, 2 * np.pi)
+        Rs = R.T @ axis_angle([0, 0, 1], np.radians(rng.uniform(-15, 15))) @ axis_angle(
+            [np.cos(az), np.sin(az), 0], np.radians(rng.uniform(*tilt_deg)))
+        # The screen frame: origin at the image's top-left corner, x along its rows, y down
+        # its columns, z away from the viewer (the lit side faces -z).
+        out.append(to_T(Rs, centre - Rs @ [W / 2, H / 2, 0]))
+    return out
+
+
 def _views_sim(session: Session, camera: str, detect, n: int, work: Path) -> list[View]:
     world = session.world
     views = []
     seed = sum(camera.encode())   # stable across runs (hash() of a str is not)
-    for k, T in enumerate(world.screen_poses_facing(camera, n, seed=seed)):
+    for k, T in enumerate(screen_poses(world, camera, n, seed)):
         world.set_screen_pose(T)
         frame = session.cameras[camera].grab()
         _keep(work, camera, k, frame.image)

@@ -13,6 +13,7 @@ from calibrate.extrinsics_file import Extrinsics, read_extrinsics, write_extrins
 from drivers.errors import CalibrationError
 from drivers.files import write_json
 from rig.coverage.from_rig import instance_from_config
+from rig.coverage.head_ik import read_kinematics
 from rig.coverage.solve import solve
 from rig.pipeline import stage_intrinsics, stage_slat
 from rig.pipeline.runner import Context
@@ -50,9 +51,12 @@ def run(ctx: Context) -> dict[str, Any]:
     intr = stage_intrinsics.load(ctx.state.folder("intrinsics"))
     ext = calibrated_poses(ctx)
     write_extrinsics(ctx.work / "extrinsics.json", ext)
-    instance = instance_from_config(cfg, intr, ext)
+    kin_file = ctx.state.folder("heads") / "kinematics.json"
+    kins = read_kinematics(kin_file) if kin_file.exists() else None
+    instance = instance_from_config(cfg, intr, ext, kinematics=kins)
     plan = solve(instance, time_limit_s=ctx.options.get("plan_time_limit_s", PLAN_TIME_LIMIT_S))
     write_json(ctx.work / "plan.json", plan)
-    return {"coverage": plan["coverage"], "initial_coverage": plan["initial_coverage"],
+    return {"coverage": plan["coverage"], "kinematics": kins is not None,
+            "initial_coverage": plan["initial_coverage"],
             "optimal": plan["optimal"], "upper_bound": plan["upper_bound"],
             "poses": plan["poses"], "sources": ext.extra["source"]}

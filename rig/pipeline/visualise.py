@@ -16,6 +16,7 @@ from drivers.kinematics import HeadKinematics
 from rig.config import RigConfig
 from rig.coverage.evaluate import evaluate
 from rig.coverage.from_rig import instance_from_config
+from rig.coverage.head_ik import read_kinematics
 from rig.pipeline import stage_extrinsics, stage_intrinsics
 from rig.viz import Viz
 
@@ -87,7 +88,9 @@ def _coverage(viz: Viz, cfg: RigConfig, intr: dict, root: Path) -> None:
         return
     plan = read_json(plan_file)
     ext = read_extrinsics(root / "plan" / "extrinsics.json")
-    inst = instance_from_config(cfg, intr, ext)
+    kin_file = root / "heads" / "kinematics.json"
+    inst = instance_from_config(cfg, intr, ext, kinematics=read_kinematics(kin_file)
+                                if kin_file.exists() else None)
     X = inst.grid()
     for k, (label, poses) in enumerate((
             ("before", {n: (0.0, 0.0) for n in inst.cameras}),

@@ -18,9 +18,12 @@ own pose). Each time step runs ``epochs`` epochs of message passing and then end
   centralised BK update once every message got through (robust message passing, [11]).
 * **alignment**: lost messages can leave neighbours with different priors over their separator.
   A parent also sends its aligned separator prior ``pi = marg_S(A_parent)``; the child replaces
-  its own separator marginal by it, ``A_child = prior_child - marg_S(prior_child) + pi``. After
-  one step in which the messages get through, every edge agrees and the network again represents
-  one joint distribution (§7, "Aligning inconsistent beliefs").
+  its own separator marginal by it, ``A_child = prior_child - marg_S(prior_child) + pi``; a
+  camera block only the child knows goes up instead (the parent adopts it with the child's
+  conditional). After one step in which the messages get through, every edge agrees and the
+  network again represents one joint distribution (§7, "Aligning inconsistent beliefs").
+  Should too few epochs leave a belief improper, the node keeps its aligned prior and its own
+  evidence for that step (``_valid_belief``).
 * **delivery**: each edge's content has a version and each message acknowledges the last version
   received the other way, so a node resends until acknowledged and then goes quiet: lost
   messages are repaired, unchanged ones cost only a small acknowledgement once.
@@ -309,8 +312,10 @@ class Node:
                         delta, pi = self._content(c, j)
                         e = self.cliques[j[0]].edges.setdefault((c.k, self.name), _Edge())
                         if e.delta_in is None or not (_same(e.delta_in, delta) and
-                                                      _same(e.prior_in, pi)):
-                            e.delta_in, e.prior_in, changed = delta, pi, True
+                                                      (pi is None or _same(e.prior_in, pi))):
+                            e.delta_in, changed = delta, True
+                            if pi is not None:      # as for remote edges: keep the last
+                                e.prior_in = pi
             if not changed:
                 break
 
