@@ -20,10 +20,11 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
+from calibrate.intrinsics_file import Intrinsics
 from drivers.errors import CalibrationError
 from drivers.kinematics import R0_SLAT, HeadKinematics, axis_angle, to_T
 
-__all__ = ["HeadSample", "fit_head"]
+__all__ = ["HeadSample", "fit_head", "samples_from_board"]
 
 
 @dataclass
@@ -94,3 +95,30 @@ def fit_head(samples: list[HeadSample], *, rot_sigma_rad: float = 1e-3,
               "rms_pos_m": float(np.sqrt(np.mean(pos**2))),
               "max_rot_deg": float(np.degrees(rot.max())), "max_pos_m": float(pos.max())}
     return kin, report
+
+
+def samples_from_board(sightings: list[tuple[float, float, np.ndarray, np.ndarray]],
+                       intr: Intrinsics) -> list[HeadSample]:
+    """Camera poses in a static board's frame from frames taken at several head angles.
+
+    Parameters
+    ----------
+    sightings : ``(pan_rad, tilt_rad, object_xyz (N, 3), image_xy (N, 2))`` per frame: the
+        commanded angles and the board corners detected in that frame (e.g. by
+        :func:`calibrate.views.detector_for`).
+    intr : the camera's intrinsics.
+
+    The board is the world here; :func:`fit_head` on the result gives the head in that frame
+    (compose with the board's pose in the room to move it there).
+    """
+    out = []
+    for pan, tilt, obj, img in sightings:
+        obj = np.asarray(obj, float)
+        img = np.asarray(img, float)
+        flags = cv2.SOLVEPNP_IPPE if np.allclose(obj[:, 2], 0) else cv2.SOLVEPNP_ITERATIVE
+        ok, rvec, tvec = cv2.solvePnP(obj, img, intr.K, intr.dist, flags=flags)
+        if not ok:
+            continue
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, intr.K, intr.dist, rvec, tvec)
+        out.append(HeadSample(float(pan), float(tilt), cv2.Rodrigues(rvec)[0], tvec.ravel()))
+    return out

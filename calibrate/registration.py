@@ -213,6 +213,54 @@ GROUP_THRESHOLDS = Thresholds(max_rms_px=6.0, max_rot_deg=2.0, max_dir_deg=10.0,
                               max_centre_rel=0.25)
 
 
+def _merge_best(groups: list[Triplet], tracks: Tracks, th: Thresholds,
+                failed: set, out: Registration) -> bool:
+    """Merge the two groups sharing two cameras and the most points; False if none left."""
+    while True:
+        best = None
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                if (id(groups[i]), id(groups[j])) in failed:
+                    continue
+                if len(set(groups[i].cams) & set(groups[j].cams)) < 2:
+                    continue
+                n = len(np.intersect1d(groups[i].track_ids, groups[j].track_ids))
+                if best is None or n > best[0]:
+                    best = (n, i, j)
+        if best is None:
+            return False
+        _, i, j = best
+        a, b = (groups[i], groups[j]) if len(groups[i].cams) >= len(groups[j].cams) \
+            else (groups[j], groups[i])
+        merged, why = register(a, b, tracks, th)
+        if merged is None:
+            failed.add((id(groups[i]), id(groups[j])))
+            out.log.append(f"groups {b.cams} -> {a.cams}: {why}")
+            continue
+        groups[:] = [g for k, g in enumerate(groups) if k not in (i, j)] + [merged]
+        return True
+
+
+def _bridge(groups: list[Triplet], usable: list[Triplet], refused: set, tracks: Tracks,
+            th: Thresholds, out: Registration) -> bool:
+    """Register into some group a triplet that adds a camera of another group; True if done."""
+    for gi, g in enumerate(groups):
+        others = {c for k, h in enumerate(groups) if k != gi for c in h.cams}
+        for u in usable:
+            new = set(u.cams) - set(g.cams)
+            if (id(u) in refused or len(set(u.cams) & set(g.cams)) < 2 or not new
+                    or not new & others):
+                continue
+            merged, why = register(g, u, tracks, th)
+            if merged is None:
+                refused.add(id(u))
+                out.rejected.append((u.cams, why))
+                continue
+            groups[gi] = merged
+            return True
+    return False
+
+
 def register_all(triplets: list[Triplet], tracks: Tracks, *, group_size: int = 5,
                  th: Thresholds | None = None, th_groups: Thresholds | None = None,
                  refine=None, arbiter=None) -> Registration:
@@ -236,51 +284,44 @@ def register_all(triplets: list[Triplet], tracks: Tracks, *, group_size: int = 5
     bad = cycle_check(good, th, arbiter)
     for k, why in bad.items():
         out.rejected.append((good[k].cams, why))
-    unused = [t for k, t in enumerate(good) if k not in bad]
+    usable = [t for k, t in enumerate(good) if k not in bad]
+    unused = list(usable)
+    refused: set[int] = set()  # triplets a registration refused: never tried again
     subgroups: list[Triplet] = []
     while unused:
         g = unused.pop(0)
+        members = {id(g)}
         while len(g.cams) < group_size:
-            cands = [u for u in unused if len(set(u.cams) & set(g.cams)) >= 2
-                     and set(u.cams) - set(g.cams)]
+            # Triplets already used by another subgroup may serve again: that is what makes
+            # neighbouring subgroups share two cameras, so they can be merged in turn.
+            cands = [u for u in usable if id(u) not in members and id(u) not in refused
+                     and len(set(u.cams) & set(g.cams)) >= 2 and set(u.cams) - set(g.cams)]
             if not cands:
                 break
             cands.sort(key=lambda u: -len(np.intersect1d(u.track_ids, g.track_ids)))
             u = cands[0]
-            unused.remove(u)
+            members.add(id(u))
+            if u in unused:
+                unused.remove(u)
             merged, why = register(g, u, tracks, th)
             if merged is None:
+                refused.add(id(u))
                 out.rejected.append((u.cams, why))
             else:
                 g = merged
-        # Triplets adding no new camera are redundant now.
-        unused = [u for u in unused if set(u.cams) - set(g.cams)]
+        # Seeds adding no new camera to the subgroups so far would only repeat them.
+        covered = {c for sg in [*subgroups, g] for c in sg.cams}
+        unused = [u for u in unused if set(u.cams) - covered]
         subgroups.append(refine(g) if refine else g)
     out.log.append(f"{len(subgroups)} subgroups from {len(good) - len(bad)} triplets")
     groups = subgroups
     failed: set[tuple[int, int]] = set()
+    # When no two groups share two cameras, grow one by a triplet that reaches into another
+    # (so that they do), then merge again.
     while len(groups) > 1:
-        best = None
-        for i in range(len(groups)):
-            for j in range(i + 1, len(groups)):
-                if (id(groups[i]), id(groups[j])) in failed:
-                    continue
-                if len(set(groups[i].cams) & set(groups[j].cams)) < 2:
-                    continue
-                n = len(np.intersect1d(groups[i].track_ids, groups[j].track_ids))
-                if best is None or n > best[0]:
-                    best = (n, i, j)
-        if best is None:
+        if (not _merge_best(groups, tracks, th_groups, failed, out)
+                and not _bridge(groups, usable, refused, tracks, th, out)):
             break
-        _, i, j = best
-        a, b = (groups[i], groups[j]) if len(groups[i].cams) >= len(groups[j].cams) \
-            else (groups[j], groups[i])
-        merged, why = register(a, b, tracks, th_groups)
-        if merged is None:
-            failed.add((id(groups[i]), id(groups[j])))
-            out.log.append(f"groups {b.cams} -> {a.cams}: {why}")
-            continue
-        groups = [g for k, g in enumerate(groups) if k not in (i, j)] + [merged]
     groups.sort(key=lambda g: -len(g.cams))
     out.groups = groups
     out.group = groups[0] if groups else None

@@ -108,5 +108,5 @@ def relocalize(image: np.ndarray, K: np.ndarray, dist: np.ndarray, pmap: PointMa
         proj, _ = cv2.projectPoints(obj[keep], rvec, tvec, K, dist)
         err = np.linalg.norm(proj.reshape(-1, 2) - img[keep], axis=1)
     R, _ = cv2.Rodrigues(rvec)
-    return R, tvec.ravel(), {"matches": len(good), "inliers": int(len(err)),
+    return R, tvec.ravel(), {"matches": len(good), "inliers": len(err),
                              "rms_px": float(np.sqrt(np.mean(err ** 2)))}

@@ -91,11 +91,34 @@ def choose_triplets(tracks: Tracks, *, min_pair: int = 30, min_triple: int = 20,
             scored.append((tri, n3))
     scored.sort(key=lambda s: (-s[1], s[0]))
     kept, uses = [], {}
+    rest = []
     for tri, n3 in scored:
         if any(uses.get(c, 0) < per_camera for c in tri):
             kept.append((tri, n3))
             for c in tri:
                 uses[c] = uses.get(c, 0) + 1
+        else:
+            rest.append((tri, n3))
+    # Registration needs chains of triplets sharing two cameras: add the best left-out
+    # triplets that join two such chains (the per-camera budget can cut a rig in two).
+    comp = list(range(len(kept)))
+
+    def root(i: int) -> int:
+        while comp[i] != i:
+            i = comp[i]
+        return i
+
+    for i in range(len(kept)):
+        for j in range(i):
+            if len(set(kept[i][0]) & set(kept[j][0])) >= 2:
+                comp[root(i)] = root(j)
+    for tri, n3 in rest:
+        linked = {root(i) for i, (k, _) in enumerate(kept) if len(set(tri) & set(k)) >= 2}
+        if len(linked) >= 2:
+            kept.append((tri, n3))
+            comp.append(len(comp))
+            for r in linked:
+                comp[r] = len(comp) - 1
     return kept
 
 

@@ -58,3 +58,35 @@ def test_fit_rejects_too_few_or_degenerate_samples():
         fit_head(_samples(kin, [(0, 0), (0.1, 0.1)], rng))
     with pytest.raises(CalibrationError, match="spread"):
         fit_head(_samples(kin, [(p, 0.0) for p in np.radians([-30, 0, 30, 50])], rng))
+
+
+def test_fit_from_board_pixels():
+    """From detected board corners at nine head angles to a model that predicts a tenth."""
+    from calibrate.head_fit import samples_from_board
+    from calibrate.intrinsics_file import Intrinsics
+
+    K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+    dist = np.array([-0.1, 0.02, 0, 0])
+    intr = Intrinsics("cam0", (640, 480), K, dist)
+    # The board is the world: a 0.9 x 0.6 m grid 2 m in front of the head, facing it.
+    g = np.mgrid[0:10, 0:7].T.reshape(-1, 2) * 0.1
+    board = np.column_stack([g[:, 0] - 0.45, np.zeros(len(g)), g[:, 1] - 0.3])
+    kin = HeadKinematics(
+        T_world_base=to_T(axis_angle((0, 0, 1), np.pi / 2), (0.0, -2.0, 0.0)),  # looks at +y
+        tilt_axis=axis_angle((1, 0, 0), np.radians(1.0)) @ np.array([0, 1.0, 0]),
+        tilt_point=np.array([0.01, 0.0, 0.03]),
+        T_tilt_cam=to_T(R0_SLAT, (0.03, 0.0, 0.0)))
+    rng = np.random.default_rng(2)
+    sightings = []
+    for pan in np.radians([-8, 0, 8]):
+        for tilt in np.radians([-6, 0, 6]):
+            R, t = kin.rt_cam_world(pan, tilt)
+            uv, _ = cv2.projectPoints(board, cv2.Rodrigues(R)[0], t, K, dist)
+            sightings.append((pan, tilt, board, uv.reshape(-1, 2) + rng.normal(0, 0.1, (70, 2))))
+    fit, rep = fit_head(samples_from_board(sightings, intr))
+    assert rep["samples"] == 9
+    pan, tilt = np.radians([5.0, -3.0])
+    R_t, t_t = kin.rt_cam_world(pan, tilt)
+    R_p, t_p = fit.rt_cam_world(pan, tilt)
+    assert rotation_angle_deg(R_t.T @ R_p) < 0.05
+    assert np.linalg.norm(-R_t.T @ t_t + R_p.T @ t_p) < 0.01

@@ -37,9 +37,8 @@ def violations(root: Path) -> list[str]:
                 for n in names:
                     top = n.split(".")[0]
                     rel = f.relative_to(root)
-                    if top in banned:
-                        bad.append(f"{rel}:{node.lineno} imports {n}")
-                    elif pkg == "track" and top == "drivers" and n not in TRACK_MAY_USE:
+                    track_bad = pkg == "track" and top == "drivers" and n not in TRACK_MAY_USE
+                    if top in banned or track_bad:
                         bad.append(f"{rel}:{node.lineno} imports {n}")
                     elif top == "rerun" and rel.as_posix() not in ("rig/viz.py",) \
                             and not rel.as_posix().startswith("rig/viz_"):

@@ -112,6 +112,17 @@ def test_run_killed_mid_stage_then_resumed(tmp_path):
     assert res["verify"]["rot_err_deg_max"] < 0.2
     assert (tmp_path / "state" / "slat" / "poses.json").exists()
 
+    # The picture of the run (what `rig demo` writes as demo.rrd), read back by rerun itself.
+    from rig.config import load_config
+    from rig.pipeline.visualise import write_rrd
+    from rig.viz import load_rrd_entities
+
+    rrd = write_rrd(load_config(cfg), tmp_path / "run.rrd")
+    entities = load_rrd_entities(rrd)
+    for e in ("/world/cameras/cam0", "/world/points", "/world/coverage", "/world/slat/trajectory",
+              "/world/room"):
+        assert e in entities, (e, sorted(entities))
+
 
 def test_run_check_and_bad_stage(tmp_path):
     cfg = _config(tmp_path)

@@ -148,3 +148,17 @@ def test_junction_tree_running_intersection_on_random_topologies():
             assert all(len(c) <= k for c in tree.cliques)
             assert set(tree.cameras()) == set(cam.tolist()) - {int(cam[0])}
         del trial
+
+
+def test_diverged_prior_is_rejected_not_raised():
+    m = _model(35.0, dist=())
+
+    def h(p):
+        return m.project(p[..., :2], rop_to_absolute(p[..., 2:7]))
+
+    mean = np.array([2.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0])
+    cov = np.eye(7) * 1e16                       # a prior that has flown off
+    res = hybrid_update(mean, cov, np.array([320.0, 240.0]), np.eye(2) * 9, h, 6)
+    assert not res.ok or np.all(np.isfinite(res.mean))
+    res = unscented_update(mean, cov, np.array([320.0, 240.0]), np.eye(2) * 9, h)
+    assert not res.ok

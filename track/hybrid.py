@@ -85,6 +85,8 @@ def ekf_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndarray
 
 
 def _gaussian_condition(mean, cov, obs, y, S, P) -> LocalUpdate:
+    if not np.all(np.isfinite(S)) or np.linalg.cond(S) > 1e12:
+        return LocalUpdate(False, None, None, np.inf)
     Si = np.linalg.inv(S)
     r = obs - y
     K = P @ Si                                     # gain
@@ -176,8 +178,17 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=()):
     y = np.einsum("m,jmk->jk", w, Y)
     dY = Y - y[:, None, :]
     S = np.einsum("m,jmk,jml->jkl", w, dY, dY) + R               # (J, 2, 2)
+    # a component whose points fly off (a diverged prior) is impossible, not an error
+    comp_ok &= (np.abs(S) < 1e12).all(axis=(1, 2))
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    comp_ok &= np.isfinite(det) & (det > 1e-12 * float(np.linalg.det(R)))
+    if not comp_ok.any():
+        return None
+    S[~comp_ok] = R                       # weight 0 below; any invertible matrix will do
+    det = np.where(comp_ok, det, float(np.linalg.det(R)))
     P = np.einsum("m,mi,jmk->jik", w, Z, dY)                     # (J, n-1, 2)
-    Si = np.linalg.inv(S)
+    Si = np.stack([np.stack([S[:, 1, 1], -S[:, 0, 1]], -1),
+                   np.stack([-S[:, 1, 0], S[:, 0, 0]], -1)], axis=1) / det[:, None, None]
     r = obs - y                                                  # (J, 2)
     K = P @ Si                                                   # (J, n-1, 2)
     mu_post = mu_r + np.einsum("jik,jk->ji", K, r)               # mu_j + K_j (o - y_j)

@@ -26,10 +26,10 @@ from rig.progress import progress
 
 log = logging.getLogger("rig.pipeline")
 
-# (pan, tilt) joint offsets visited, degrees: both joints move over much of their range (the
-# model is extrapolated less), yet every view keeps enough of the map in sight.
-SAMPLES_DEG = [(0, 0), (-24, 0), (24, 0), (0, -12), (0, 12), (-16, 9), (16, -9), (-14, -10),
-               (14, 10)]
+# (pan, tilt) joint offsets visited, degrees: a grid over most of the joints' range, so the
+# fitted model is interpolated where the plan will send the heads, not extrapolated; offsets
+# beyond a joint's limits are pulled inside them.
+SAMPLES_DEG = [(p, t) for t in (-15, 0, 15) for p in (-32, -16, 0, 16, 32)]
 
 
 def inputs(options: dict[str, Any]) -> Any:

@@ -31,9 +31,9 @@ from rig.progress import progress
 
 log = logging.getLogger("rig.pipeline")
 
-VIEWS_SIM = 30          # screen poses shown to each simulated camera
+VIEWS_SIM = 48          # screen poses shown to each simulated camera
 LIVE_TIMEOUT_S = 300.0  # a real camera: give up after this long without a good calibration
-MAX_VIEWS = 40
+MAX_VIEWS = 60
 
 
 def inputs(options: dict[str, Any]) -> Any:
@@ -71,7 +71,8 @@ def _keep(work: Path, camera: str, k: int, image) -> None:
             write_bytes(work / "sweeps" / f"{camera}_{k}.jpg", jpg.tobytes())
 
 
-def screen_poses(world, camera: str, n: int, seed: int, *, fill: tuple[float, float] = (0.3, 0.7),
+def screen_poses(world, camera: str, n: int, seed: int, *,
+                 fill: tuple[float, float] = (0.35, 0.8),
                  tilt_deg: tuple[float, float] = (10.0, 40.0), span: float = 0.95
                  ) -> list[np.ndarray]:
     """Where the simulated person holds the screen: ``n`` poses (4, 4) ``T_world_screen``.
