@@ -22,6 +22,7 @@ from drivers.files import write_json
 from rig.pipeline import stage_extrinsics, stage_intrinsics
 from rig.pipeline.runner import Context
 from rig.pipeline.session import Session
+from rig.pipeline.stage_verify import rotation_error_deg
 from rig.progress import progress
 
 log = logging.getLogger("rig.pipeline")
@@ -30,6 +31,7 @@ log = logging.getLogger("rig.pipeline")
 # fitted model is interpolated where the plan will send the heads, not extrapolated; offsets
 # beyond a joint's limits are pulled inside them.
 SAMPLES_DEG = [(p, t) for t in (-15, 0, 15) for p in (-32, -16, 0, 16, 32)]
+OUTLIER_DEG = 0.2   # a sample this far (and 4x the median) from the fitted head is dropped
 
 
 def inputs(options: dict[str, Any]) -> Any:
@@ -44,6 +46,19 @@ def _within(head, pan_rad: float, tilt_rad: float) -> tuple[float, float]:
     margin = math.radians(0.5)
     return (min(max(pan_rad, lim["pan"][0] + margin), lim["pan"][1] - margin),
             min(max(tilt_rad, lim["tilt"][0] + margin), lim["tilt"][1] - margin))
+
+
+def _robust_fit(samples: list[HeadSample]) -> tuple[Any, dict, int]:
+    """:func:`fit_head`, then again without the samples it explains worst when they are far
+    off (a wrong relocalization must not bend the whole head)."""
+    kin, fit = fit_head(samples)
+    err = np.array([rotation_error_deg(kin.rt_cam_world(s.pan_rad, s.tilt_rad)[0],
+                                       s.R_cam_world) for s in samples])
+    keep = err <= max(OUTLIER_DEG, 4.0 * float(np.median(err)))
+    if keep.all() or keep.sum() < 6:
+        return kin, fit, 0
+    kin, fit = fit_head([s for s, k in zip(samples, keep) if k])
+    return kin, fit, int((~keep).sum())
 
 
 def run(ctx: Context) -> dict[str, Any]:
@@ -73,7 +88,7 @@ def run(ctx: Context) -> dict[str, Any]:
     for n, ss in samples.items():
         head = cams[n].config.name
         try:
-            kin, fit = fit_head(ss)
+            kin, fit, dropped = _robust_fit(ss)
         except CalibrationError as exc:
             fits[head] = {"camera": n, "fitted": False, "reason": str(exc),
                           "relocalized": len(ss), "missed": misses[n]}
@@ -81,6 +96,7 @@ def run(ctx: Context) -> dict[str, Any]:
             continue
         heads[head] = kin.to_dict()
         fits[head] = {"camera": n, "fitted": True, "relocalized": len(ss), "missed": misses[n],
+                      "outliers_dropped": dropped,
                       **{k: v for k, v in fit.items() if np.isscalar(v)}}
     write_json(ctx.work / "kinematics.json", {"heads": heads})
     return {"heads": fits}
