@@ -9,6 +9,7 @@ benchmark wrote them.
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -37,6 +38,8 @@ def main() -> None:
         text = p.read_text(encoding="utf-8").strip()
         # Demote the topic's headings one level under this file's title.
         text = "\n".join("#" + ln if ln.startswith("#") else ln for ln in text.splitlines())
+        # Links and images relative to docs/benchmarks/ must stay valid one folder up.
+        text = re.sub(r"\]\((?!https?:|#|/)([^)]+)\)", r"](benchmarks/\1)", text)
         parts.append(f'<a id="{p.stem}"></a>\n\n{text}\n')
     write_text(ROOT / "docs" / "benchmarks.md", "\n".join(parts))
     print(f"wrote docs/benchmarks.md from {len(topics)} topics")

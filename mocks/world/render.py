@@ -196,11 +196,20 @@ def render_primitives(
     rays = camera_rays(K, dist, (w, h), s)
     R = np.asarray(R_cam_world, float)
     t = np.asarray(t_cam_world, float).reshape(3)
+    colour, _ = _cast_all(prims, rays, R, t, background, with_depth=False)
+    return _finish(colour, rays, (w, h), s, channels, sensor)
+
+
+def _cast_all(prims: list, rays: Rays, R: np.ndarray, t: np.ndarray,
+              background: float | tuple[float, ...], *, with_depth: bool
+              ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Colour (N, 3) and, if asked, depth (N,) of every ray against ``prims``."""
     centre = -R.T @ t
     hits = [_tiles_hit(rays, R @ c + t, r) for c, r in map(bounding_sphere, prims)]
     n = len(rays.valid)
     colour = np.empty((n, 3), np.float32)
     colour[:] = np.broadcast_to(np.asarray(background, np.float32), (3,))
+    depth = np.empty(n) if with_depth else None
     # Chunks of whole tiles keep the temporaries small (cache-friendly, no page-fault storms
     # from huge allocations) and let each primitive skip the tiles it cannot touch.
     ntiles = len(rays.axis)
@@ -208,9 +217,9 @@ def render_primitives(
     for ta in range(0, ntiles, per_chunk):
         tb = min(ntiles, ta + per_chunk)
         r0, r1 = int(rays.starts[ta]), int(rays.starts[tb])
-        _cast_chunk(prims, [h[ta:tb] for h in hits], rays, ta, r0, r1, R, centre,
-                    colour[r0:r1])
-    return _finish(colour, rays, (w, h), s, channels, sensor)
+        _cast_chunk(prims, [hh[ta:tb] for hh in hits], rays, ta, r0, r1, R, centre,
+                    colour[r0:r1], None if depth is None else depth[r0:r1])
+    return colour, depth
 
 
 def _finish(colour: np.ndarray, rays: Rays, size: tuple[int, int], s: int, channels: int,
@@ -250,18 +259,7 @@ def render_layered(
     key = (static_key, R.tobytes(), t.tobytes(), np.asarray(K, float).tobytes(),
            check_dist(dist).tobytes(), (w, h), s, np.asarray(background, np.float32).tobytes())
     if cache.get("key") != key:
-        n = len(rays.valid)
-        colour = np.empty((n, 3), np.float32)
-        colour[:] = np.broadcast_to(np.asarray(background, np.float32), (3,))
-        depth = np.empty(n)
-        hits = [_tiles_hit(rays, R @ c + t, r) for c, r in map(bounding_sphere, static_prims)]
-        ntiles = len(rays.axis)
-        per_chunk = max(1, _CHUNK_RAYS // max(1, n // ntiles))
-        for ta in range(0, ntiles, per_chunk):
-            tb = min(ntiles, ta + per_chunk)
-            r0, r1 = int(rays.starts[ta]), int(rays.starts[tb])
-            _cast_chunk(static_prims, [hh[ta:tb] for hh in hits], rays, ta, r0, r1, R, centre,
-                        colour[r0:r1], depth[r0:r1])
+        colour, depth = _cast_all(static_prims, rays, R, t, background, with_depth=True)
         cache.clear()
         cache.update(key=key, colour=colour, depth=depth)
     colour = cache["colour"].copy()
