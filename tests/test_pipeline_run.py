@@ -136,3 +136,29 @@ def test_run_check_and_bad_stage(tmp_path):
     assert sorted(json.loads(ok.stdout)["cameras"]) == list(CAMS)
     bad = run_rig("run", cfg, "--only", "frobnicate")
     assert bad.returncode == 2 and "unknown stage 'frobnicate'" in bad.stderr
+
+
+def test_run_intrinsics_on_a_recording_of_real_images(tmp_path, shared_data):
+    # The real-rig path of the intrinsics stage (grab until satisfied or the stream ends) on
+    # the real chessboard photos, replayed as a camera.
+    rec = tmp_path / "rec"
+    imp = run_rig("import-images", str(shared_data / "opencv-stereo-chessboard" / "left*.jpg"),
+                  "--camera", "left", "--out", rec)
+    assert imp.returncode == 0, imp.stderr
+    cfg = tmp_path / "photos.toml"
+    cfg.write_text(textwrap.dedent(f"""
+        [rig]
+        state_dir = "{tmp_path / 'state'}"
+        [room]
+        min = [0, 0, 0]
+        max = [4, 4, 3]
+        [calibration]
+        intrinsics_target = "chessboard:9x6:1.0"
+        [cameras.left]
+        url = "replay://{rec}#left"
+        """))
+    done = run_rig("run", cfg, "--only", "intrinsics", "--json", timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    intr = json.loads((tmp_path / "state" / "intrinsics" / "left.json").read_text())
+    assert abs(intr["K"][0][0] / 536.5 - 1) < 0.01      # OpenCV's own result on these images
+    assert intr["rms_px"] <= 0.41

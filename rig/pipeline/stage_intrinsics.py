@@ -22,6 +22,7 @@ from calibrate.intrinsics_file import Intrinsics, read_intrinsics, write_intrins
 from calibrate.pattern import generate_pattern, read_pattern, write_pattern
 from calibrate.targets import PatternTarget, parse_target
 from calibrate.views import detector_for
+from drivers.camera import EndOfStream
 from drivers.errors import CalibrationError, UsageError
 from drivers.files import write_bytes
 from drivers.kinematics import axis_angle, to_T
@@ -120,12 +121,22 @@ def _views_sim(session: Session, camera: str, detect, n: int, work: Path) -> lis
 
 
 def _views_live(session: Session, camera: str, detect) -> list[View]:
+    """Grab until the live calibration is satisfied, the time is up, or (a recording) the
+    stream ends; then what was gathered is used if it suffices."""
     cam = session.cameras[camera]
     live = LiveCalibration((cam.width, cam.height))
     t0, last = time.monotonic(), ""
     log.info("%s: wave the pattern screen in front of the camera", camera)
     while time.monotonic() - t0 < LIVE_TIMEOUT_S:
-        frame = cam.grab()
+        try:
+            frame = cam.grab()
+        except EndOfStream:
+            if len(live.views) >= 3:
+                log.info("%s: end of the recording after %d good views", camera,
+                         len(live.views))
+                return live.views
+            raise CalibrationError(f"the recording ended with {len(live.views)} good views "
+                                   "(need 3 or more)", where=camera) from None
         v = detect(frame.image, f"{camera}/{frame.index:06d}")
         if v is None:
             continue
