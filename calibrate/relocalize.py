@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from drivers.errors import CalibrationError
 
-__all__ = ["PointMap", "build_map", "relocalize"]
+__all__ = ["PointMap", "build_map", "densify", "relocalize"]
 
 
 @dataclass
@@ -67,6 +67,50 @@ def build_map(xyz_world: np.ndarray, views: list[tuple[np.ndarray, np.ndarray, n
         desc[idx[ok]] = kp_desc[j[ok]]
         have[idx[ok]] = True
     return PointMap(xyz_world[have], desc[have])
+
+
+def densify(images: dict[str, np.ndarray], poses: dict[str, tuple[np.ndarray, np.ndarray]],
+            intrinsics: dict[str, tuple[np.ndarray, np.ndarray]], pairs: list[tuple[str, str]],
+            *, ratio: float = 0.75, max_px: float = 0.7) -> PointMap:
+    """More map points: SIFT matches of each camera pair, triangulated with the known poses.
+
+    ``poses``: camera -> world-to-camera (R (3, 3), t (3,)); ``intrinsics``: camera -> (K, dist).
+    A match is kept when both reprojections fall within ``max_px`` and the point is in front of
+    both cameras; it enters the map once per camera, with that camera's descriptor, so either
+    viewpoint matches it.
+    """
+    feats = {n: _sift(images[n]) for n in {c for pair in pairs for c in pair}}
+    matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
+    xyz, desc = [], []
+    for a, b in pairs:
+        (xa, da), (xb, db) = feats[a], feats[b]
+        if len(xa) < 8 or len(xb) < 8:
+            continue
+        knn = matcher.knnMatch(np.ascontiguousarray(da, np.float32),
+                               np.ascontiguousarray(db, np.float32), k=2)
+        m = np.array([(p[0].queryIdx, p[0].trainIdx) for p in knn
+                      if len(p) == 2 and p[0].distance < ratio * p[1].distance]).reshape(-1, 2)
+        if len(m) < 8:
+            continue
+        Ka, dsa = intrinsics[a]
+        Kb, dsb = intrinsics[b]
+        na = cv2.undistortPoints(xa[m[:, 0]].reshape(-1, 1, 2), Ka, dsa).reshape(-1, 2)
+        nb = cv2.undistortPoints(xb[m[:, 1]].reshape(-1, 1, 2), Kb, dsb).reshape(-1, 2)
+        Pa = np.hstack([poses[a][0], poses[a][1].reshape(3, 1)])
+        Pb = np.hstack([poses[b][0], poses[b][1].reshape(3, 1)])
+        X = cv2.triangulatePoints(Pa, Pb, na.T, nb.T)
+        X = (X[:3] / X[3]).T
+        ok = np.ones(len(X), bool)
+        for (R, t), (K, d), xy in ((poses[a], intrinsics[a], xa[m[:, 0]]),
+                                   (poses[b], intrinsics[b], xb[m[:, 1]])):
+            ok &= (X @ R.T + t)[:, 2] > 0
+            proj, _ = cv2.projectPoints(X, cv2.Rodrigues(R)[0], t, K, d)
+            ok &= np.linalg.norm(proj.reshape(-1, 2) - xy, axis=1) < max_px
+        xyz += [X[ok], X[ok]]
+        desc += [da[m[ok, 0]], db[m[ok, 1]]]
+    if not xyz:
+        return PointMap(np.zeros((0, 3)), np.zeros((0, 128), np.float32))
+    return PointMap(np.concatenate(xyz), np.concatenate(desc).astype(np.float32))
 
 
 def relocalize(image: np.ndarray, K: np.ndarray, dist: np.ndarray, pmap: PointMap, *,

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from calibrate.extrinsics_file import CameraPose, Extrinsics, write_extrinsics
-from calibrate.relocalize import PointMap, build_map
+from calibrate.relocalize import PointMap, build_map, densify
 from calibrate.scene_route import scene_extrinsics
 from drivers.errors import CalibrationError
 from drivers.files import write_bytes
@@ -176,6 +176,14 @@ def run(ctx: Context) -> dict[str, Any]:
                  (xy[:, 1] < i.image_size[1] - 1)
         views.append((frames[n][0], front[inside], xy[inside]))
     pmap = build_map(points_room, views)
+    # Denser: every pair of one group, triangulated with the bundle-adjusted poses.
+    pairs = [(a, b) for g in groups for i, a in enumerate(sorted(g[0].poses))
+             for b in sorted(g[0].poses)[i + 1:]]
+    extra = densify({n: frames[n][0] for n in room},
+                    {n: (p.R_cam_world, p.t_cam_world) for n, p in room.items()},
+                    {n: (intr[n].K, intr[n].dist) for n in room}, pairs)
+    pmap = PointMap(np.concatenate([pmap.xyz_world, extra.xyz_world]),
+                    np.concatenate([pmap.desc, extra.desc]))
     pmap.save(ctx.work / "map.npz")
     log.info("extrinsics: %d cameras linked in %d group(s), %d unlinked, %d map points",
              len(room), len(groups), len(unlinked), len(pmap.xyz_world))
