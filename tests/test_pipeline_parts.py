@@ -155,3 +155,24 @@ def test_camera_config_is_frozen_dataclass():
     c = CameraConfig("c", "sim://x")
     with pytest.raises(dataclasses.FrozenInstanceError):
         c.url = "y"
+
+
+def test_densify_triangulates_matches_on_the_plane():
+    from calibrate.relocalize import densify
+    from mocks.world.render import render_plane_view
+
+    rng = np.random.default_rng(6)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (600, 800), dtype=np.uint8), (0, 0), 1.2)
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    dist = np.array([-0.1, 0.02, 0, 0, 0])
+    poses, images = {}, {}
+    for name, rvec, centre in (("a", [0.05, -0.04, 0.0], [1.8, 1.5, -2.5]),
+                               ("b", [0.02, 0.10, 0.03], [2.3, 1.4, -2.4])):
+        R = cv2.Rodrigues(np.asarray(rvec, float))[0]
+        t = -R @ np.asarray(centre, float)
+        poses[name] = (R, t)
+        images[name] = render_plane_view(tex, 0.005, R, t, K, dist, (640, 480), supersample=2)
+    pmap = densify(images, poses, {"a": (K, dist), "b": (K, dist)}, [("a", "b")])
+    assert len(pmap.xyz_world) > 400 and len(pmap.desc) == len(pmap.xyz_world)
+    assert np.median(np.abs(pmap.xyz_world[:, 2])) < 0.002   # the texture lies on z = 0
+    assert np.mean(np.abs(pmap.xyz_world[:, 2]) < 0.01) > 0.98
