@@ -19,7 +19,8 @@ import numpy as np
 
 from calibrate.extrinsics_file import CameraPose, read_extrinsics
 from drivers.errors import CalibrationError, ConfigError
-from drivers.files import write_json
+from drivers.files import read_json, write_json
+from drivers.kinematics import R0_SLAT
 from rig.pipeline import stage_intrinsics
 from rig.pipeline.runner import Context
 from rig.pipeline.session import Session
@@ -33,8 +34,6 @@ from track.slat import solve
 log = logging.getLogger("rig.pipeline")
 
 BORDER_PX = 12   # detections this close to the image border are dropped
-# Columns (0,-1,0), (0,0,-1), (1,0,0): design section 3's SLAT R0.
-_R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 def inputs(options: dict[str, Any]) -> Any:
@@ -104,7 +103,7 @@ def slat_pose(x: float, y: float, yaw: float, height: float, tilt_rad: float) ->
     cz, sz, ct, st = np.cos(yaw), np.sin(yaw), np.cos(tilt_rad), np.sin(tilt_rad)
     Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
     Ry = np.array([[ct, 0, st], [0, 1, 0], [-st, 0, ct]])
-    R_world_cam = Rz @ Ry @ _R0
+    R_world_cam = Rz @ Ry @ R0_SLAT
     c = np.array([x, y, height])
     return CameraPose(R_world_cam.T, -R_world_cam.T @ c)
 
@@ -154,13 +153,12 @@ def run(ctx: Context) -> dict[str, Any]:
                            "yaw": p["yaw"] + dyaw}
             write_json(ctx.work / "room_poses.json", room)
             out["room_frame"] = True
+            out["gauge_to_room"] = {"R": R.tolist(), "t": t.tolist(), "yaw_rad": dyaw}
     return out
 
 
 def load_room_poses(folder: Path) -> dict[str, CameraPose]:
     """The SLAT cameras' room poses (empty when SLAT could not be tied to the room)."""
-    from drivers.files import read_json
-
     p = folder / "room_poses.json"
     if not p.exists():
         return {}

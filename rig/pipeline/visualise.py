@@ -64,20 +64,15 @@ def _slat(viz: Viz, root: Path) -> None:
     res = read_json(poses)
     traj = np.asarray(res["trajectory"], float)
     viz.step("stage", 1)
-    if room.exists():
+    fit = read_json(root / "slat" / "result.json").get("gauge_to_room")
+    if room.exists() and fit is not None:
+        # The rigid map from SLAT's gauge to the room the SLAT stage fitted.
         rp = read_json(room)
-        names = [n for n in res["cameras"] if n in rp]
-        if len(names) >= 2:
-            # The same rigid map the SLAT stage used, rebuilt from the gauge and room positions.
-            from track.gauge import align_rigid
-            a = np.array([[res["cameras"][n]["x"], res["cameras"][n]["y"]] for n in names])
-            b = np.array([rp[n]["xy"] for n in names])
-            R, t = align_rigid(a, b)
-            traj = traj @ R.T + t
-            for n in names:
-                cov = np.asarray(res["cameras"][n]["cov"])[:2, :2]
-                viz.ellipse(f"world/slat/{n}", np.asarray(rp[n]["xy"]), R @ cov @ R.T,
-                            z_m=0.02)
+        R, t = np.asarray(fit["R"]), np.asarray(fit["t"])
+        traj = traj @ R.T + t
+        for n in (n for n in res["cameras"] if n in rp):
+            cov = np.asarray(res["cameras"][n]["cov"])[:2, :2]
+            viz.ellipse(f"world/slat/{n}", np.asarray(rp[n]["xy"]), R @ cov @ R.T, z_m=0.02)
     pts = np.column_stack([traj, np.full(len(traj), 1.0)])
     viz.lines("world/slat/trajectory", [pts], colors=[_ORANGE], radius_m=0.01)
 
