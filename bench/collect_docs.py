@@ -18,8 +18,9 @@ sys.path.insert(0, str(ROOT))
 
 from drivers.files import write_text  # noqa: E402
 
-ORDER = ["heads", "record", "render", "intrinsics", "extrinsics", "slat", "distributed",
-         "coverage", "demo"]
+ORDER = ["heads", "record", "render", "intrinsics", "extrinsics", "slat", "slat_bk", "slat_isam2",
+         "distributed",
+         "coverage", "coverage_bound", "coverage_angle", "demo"]
 
 
 def main() -> None:

@@ -31,29 +31,57 @@ def _row(res, truth, seconds):
             "rejected_rows": int((~res.accepted).sum())}
 
 
-def accuracy(layouts, out: Path, seed: int = 0):
+def accuracy(layouts, out: Path, seeds=(0,)):
+    """KF, BK (K = 3, :data:`track.bk.LAGS` lags) and the batch MAP per layout and seed."""
     rows = {}
     for lay in layouts:
-        sc, truth = synth.generate(lay, seed)
-        seen = len(set(sc.cam.tolist()))
-        r = {"cameras": len(sc.cameras), "seen": seen, "observations": int(sc.t.size),
-             "steps": sc.steps, "false_rows": len(truth["false_rows"])}
-        tic = time.perf_counter()
-        kf = run_kf(sc)
-        r["kf"] = _row(kf, truth, time.perf_counter() - tic)
-        tic = time.perf_counter()
-        bk = run_bk(sc, 3)
-        r["bk3"] = _row(bk, truth, time.perf_counter() - tic)
-        tic = time.perf_counter()
-        b = batch_map(sc, kf)
-        r["batch"] = _row(b, truth, time.perf_counter() - tic)
-        r["kf_over_batch"] = r["kf"]["rms_m"] / r["batch"]["rms_m"]
-        r["bk_over_batch"] = r["bk3"]["rms_m"] / r["batch"]["rms_m"]
-        tg = truth_in_gauge(truth, kf.gauge)
-        plot_png(out / f"{lay}_kf.png", kf, tg, f"{lay}: KF (hybrid), + = truth")
-        rows[lay] = r
-        print(lay, json.dumps(r), flush=True)
+        for seed in seeds:
+            sc, truth = synth.generate(lay, seed)
+            seen = len(set(sc.cam.tolist()))
+            r = {"layout": lay, "seed": seed, "cameras": len(sc.cameras), "seen": seen,
+                 "observations": int(sc.t.size), "steps": sc.steps,
+                 "false_rows": len(truth["false_rows"])}
+            tic = time.perf_counter()
+            kf = run_kf(sc)
+            r["kf"] = _row(kf, truth, time.perf_counter() - tic)
+            tic = time.perf_counter()
+            bk = run_bk(sc, 3)
+            r["bk3"] = _row(bk, truth, time.perf_counter() - tic)
+            tic = time.perf_counter()
+            b = batch_map(sc, kf)
+            r["batch"] = _row(b, truth, time.perf_counter() - tic)
+            r["kf_over_batch"] = r["kf"]["rms_m"] / r["batch"]["rms_m"]
+            r["bk_over_batch"] = r["bk3"]["rms_m"] / r["batch"]["rms_m"]
+            tg = truth_in_gauge(truth, kf.gauge)
+            plot_png(out / f"{lay}_s{seed}_kf.png", kf, tg, f"{lay} seed {seed}: KF, + = truth")
+            rows[f"{lay}/{seed}"] = r
+            print(lay, seed, json.dumps(r), flush=True)
+            (out / "accuracy.json").write_text(json.dumps(rows, indent=2))
     return rows
+
+
+def accuracy_markdown(rows: dict) -> str:
+    """One line per (layout, seed): the three estimators and the issue's targets."""
+    head = ("| scenario | seed | cameras (seen) | obs | false | KF RMS (m) | KF in 95 % | KF ratio "
+            "| BK RMS (m) | BK in 95 % | BK ratio | batch RMS (m) | batch in 95 % "
+            "| KF / BK / batch time (s) |\n" + "|---" * 14 + "|\n")
+    lines = []
+
+    def mark(ok: bool, text: str) -> str:
+        return text if ok else f"**{text}**"
+
+    for r in rows.values():
+        k, b, m = r["kf"], r["bk3"], r["batch"]
+        kin, bin_ = f"{100 * k['inside95']:.0f} %", f"{100 * b['inside95']:.0f} %"
+        kr, br = f"{r['kf_over_batch']:.2f}", f"{r['bk_over_batch']:.2f}"
+        lines.append(
+            f"| {r['layout']} | {r['seed']} | {r['cameras']} ({r['seen']}) | {r['observations']} "
+            f"| {r['false_rows']} | {k['rms_m']:.4f} | {mark(k['inside95'] >= 0.85, kin)} "
+            f"| {mark(r['kf_over_batch'] <= 1.3, kr)} | {b['rms_m']:.4f} "
+            f"| {mark(b['inside95'] >= 0.85, bin_)} | {mark(r['bk_over_batch'] <= 1.5, br)} "
+            f"| {m['rms_m']:.4f} | {100 * m['inside95']:.0f} % "
+            f"| {k['seconds']:.0f} / {b['seconds']:.0f} / {m['seconds']:.0f} |")
+    return head + "\n".join(lines) + "\n"
 
 
 def fig3(out: Path, seed: int = 0):
@@ -73,7 +101,83 @@ def fig3(out: Path, seed: int = 0):
     return rows
 
 
+class _LinearisationClock:
+    """Wall time spent linearising observations (hybrid / unscented update of the local
+    p(M, C_i), the inverse projection of a first sighting): the same work per observation
+    whatever the number of cameras. The rest of a step (carrying the local result to the rest
+    of the state, prediction and roll-up) is what grows with the cameras. Wraps the functions
+    where the filters look them up, for the duration of a ``with`` block."""
+
+    TARGETS = (("track.kf", "local_update"), ("track.kf", "unscented_update"),
+               ("track.bk", "local_update"), ("track.bk", "unscented_update"),
+               ("track.engine", "inverse_projection_uv"))
+
+    def __init__(self):
+        self.seconds = 0.0
+        self._saved = []
+
+    def _wrap(self, fn):
+        def timed(*a, **k):
+            tic = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.seconds += time.perf_counter() - tic
+        return timed
+
+    def __enter__(self):
+        import importlib
+
+        for mod, name in self.TARGETS:
+            m = importlib.import_module(mod)
+            fn = getattr(m, name)
+            self._saved.append((m, name, fn))
+            setattr(m, name, self._wrap(fn))
+        return self
+
+    def __exit__(self, *exc):
+        for m, name, fn in self._saved:
+            setattr(m, name, fn)
+        self._saved.clear()
+
+
+def _timed_run(sub: Scenario, backend, models) -> dict:
+    from track.engine import run_filter
+
+    with _LinearisationClock() as clock:
+        run = run_filter(sub.t, sub.cam, sub.uv, models, backend, sub.pixel_noise_std,
+                         steps=sub.steps)
+    st = run.step_time_s[run.first_step:]
+    n_steps, n_obs = len(st), int((sub.t >= run.first_step).sum())
+    total, lin = float(st.sum()), clock.seconds
+    return {"ms_per_step": 1e3 * total / n_steps, "lin_ms_per_step": 1e3 * lin / n_steps,
+            "rest_ms_per_step": 1e3 * (total - lin) / n_steps,
+            "rest_ms_per_obs": 1e3 * (total - lin) / max(n_obs, 1),
+            "obs_per_step": n_obs / n_steps, "steps": n_steps}
+
+
+def _slope(x, y) -> float:
+    """Least-squares exponent p of y ~ x^p (log-log)."""
+    import numpy as np
+
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
+
+
 def timing(sizes, out: Path, steps: int = 300):
+    """Time per step of the joint KF and BK (K = 3) on overhead grids of n cameras.
+
+    Both filters hold every camera of the grid: the KF's state has a block per camera; BK's
+    junction tree is built from the whole walk (every camera the marker ever reaches), then both
+    run the same first ``steps`` steps. Per step the wall time is split into the linearisation
+    (fixed per observation) and the rest, which is O(state^2) for the KF (Joseph carry-over to
+    the whole covariance) and O(cliques) for BK (one message per tree edge per observation,
+    prediction/roll-up per clique), for the paper's BK and for BK with ``track.bk.LAGS`` past
+    object positions in every clique (larger cliques, the same linear growth)."""
+    from track.bk import LAGS, BKFilter
+    from track.kf import JointKF
+    from track.observation import models_from_scenario
+    from track.slat import junction_tree_for
+
     rows = []
     for n in sizes:
         cols = max(n // 5, 2)
@@ -81,42 +185,83 @@ def timing(sizes, out: Path, steps: int = 300):
         keep = sc.t < steps
         sub = Scenario(sc.object_height, sc.pixel_noise_std, sc.velocity_noise_std, sc.cameras,
                        sc.t[keep], sc.cam[keep], sc.uv[keep])
-        kf = run_kf(sub)
-        bk = run_bk(sub, 3)
-        a, b = kf.step_time_s[kf.run.first_step:], bk.step_time_s[bk.run.first_step:]
-        rows.append({"cameras": len(sc.cameras), "kf_ms": 1e3 * float(a.mean()),
-                     "bk3_ms": 1e3 * float(b.mean()), "steps": len(a)})
-        print("timing", json.dumps(rows[-1]), flush=True)
+        models = models_from_scenario(sub)
+        tree = junction_tree_for(sc, 3, gauge=int(sub.cam[0]))
+        kf = JointKF(models, sub.pixel_noise_std, sub.velocity_noise_std)
+        bk = BKFilter(models, tree, sub.pixel_noise_std, sub.velocity_noise_std)
+        bk_lags = BKFilter(models, tree, sub.pixel_noise_std, sub.velocity_noise_std, lags=LAGS)
+        row = {"cameras": len(sc.cameras), "kf_state_dim": int(kf.mean.size),
+               "bk_cliques": len(tree.cliques), "bk_cameras": len(tree.cameras()),
+               "bk_lags": LAGS, "kf": _timed_run(sub, kf, models),
+               "bk3": _timed_run(sub, bk, models), "bk3_lags": _timed_run(sub, bk_lags, models)}
+        # the flat names older summaries read
+        row["kf_ms"], row["bk3_ms"] = row["kf"]["ms_per_step"], row["bk3"]["ms_per_step"]
+        rows.append(row)
+        print("timing", json.dumps(row), flush=True)
+    big = [r for r in rows if r["cameras"] >= 50]
+    big = big if len(big) >= 2 else rows
+    fit = {"kf_rest_exponent": _slope([r["kf_state_dim"] for r in big],
+                                      [r["kf"]["rest_ms_per_obs"] for r in big]),
+           "bk_rest_exponent": _slope([r["bk_cliques"] for r in big],
+                                      [r["bk3"]["rest_ms_per_obs"] for r in big]),
+           "bk_lags_rest_exponent": _slope([r["bk_cliques"] for r in big],
+                                           [r["bk3_lags"]["rest_ms_per_obs"] for r in big]),
+           "fit_over_cameras": [r["cameras"] for r in big]}
+    print("timing fit", json.dumps(fit), flush=True)
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
     c = [r["cameras"] for r in rows]
-    ax.plot(c, [r["kf_ms"] for r in rows], "o-", label="joint KF")
-    ax.plot(c, [r["bk3_ms"] for r in rows], "s-", label="BK, clique size 3")
-    ax.set_xlabel("cameras")
-    ax.set_ylabel("ms per time step")
-    ax.legend()
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
+    for key, label, mk, col in (("kf", "joint KF", "o", "C0"), ("bk3", "BK, K=3", "s", "C1"),
+                                ("bk3_lags", f"BK, K=3, {LAGS} lags", "^", "C2")):
+        ax0.plot(c, [r[key]["ms_per_step"] for r in rows], mk + "-", color=col,
+                 label=f"{label}: total")
+        ax0.plot(c, [r[key]["lin_ms_per_step"] for r in rows], mk + ":", color=col,
+                 label=f"{label}: linearisation")
+        ax1.loglog(c, [r[key]["rest_ms_per_obs"] for r in rows], mk + "-", color=col,
+                   label=label)
+    ref = c[-1]
+    for p, name in ((1, "slope 1"), (2, "slope 2")):
+        y0 = rows[-1]["bk3" if p == 1 else "kf"]["rest_ms_per_obs"]
+        ax1.loglog(c, [y0 * (x / ref) ** p for x in c], "k--" if p == 2 else "k:",
+                   lw=0.8, label=name)
+    ax0.set_xlabel("cameras")
+    ax0.set_ylabel("ms per time step")
+    ax0.legend(fontsize=7)
+    ax1.set_xlabel("cameras")
+    ax1.set_ylabel("ms per observation, without linearisation")
+    ax1.legend(fontsize=7)
     fig.savefig(out / "timing.png", bbox_inches="tight")
-    return rows
+    return {"rows": rows, "fit": fit}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="out/bench_slat")
     ap.add_argument("--quick", action="store_true", help="tower only, small timing sweep")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                    help="scenario seeds for the accuracy table (default 0 1 2)")
+    ap.add_argument("--layouts", nargs="+",
+                    default=["corridor", "grid", "mixed", "tower", "random"])
+    ap.add_argument("--only", choices=("accuracy", "fig3", "timing"), nargs="+",
+                    default=["accuracy", "fig3", "timing"], help="parts to run")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = {}
-    res["accuracy"] = accuracy(["tower"] if args.quick else
-                               ["corridor", "grid", "mixed", "tower", "random"], out)
-    res["fig3"] = fig3(out)
-    res["timing"] = timing([10, 25] if args.quick else [10, 25, 50, 100, 200], out)
+    if "accuracy" in args.only:
+        res["accuracy"] = accuracy(["tower"] if args.quick else args.layouts, out,
+                                   [0] if args.quick else args.seeds)
+        (out / "accuracy.md").write_text(accuracy_markdown(res["accuracy"]))
+        print(accuracy_markdown(res["accuracy"]))
+    if "fig3" in args.only:
+        res["fig3"] = fig3(out)
+    if "timing" in args.only:
+        res["timing"] = timing([10, 25] if args.quick else [10, 25, 50, 100, 200, 400], out)
     (out / "results.json").write_text(json.dumps(res, indent=2))
-    print(json.dumps(res, indent=2))
 
 
 if __name__ == "__main__":

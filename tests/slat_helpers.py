@@ -18,4 +18,6 @@ def small_tower(seed: int = 3, false_rate: float = 0.0):
         poses = {n: np.array([c["x"], c["y"], c["yaw"]]) for n, c in truth["cameras"].items()}
         sc, truth = synth._observe("tower", sc.cameras, poses, np.asarray(truth["trajectory"]),
                                    rng, false_rate=false_rate)
+    for a in (sc.t, sc.cam, sc.uv):               # cached and shared: a test must copy to edit
+        a.flags.writeable = False
     return sc, truth

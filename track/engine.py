@@ -12,6 +12,13 @@ a genuine track agrees with itself, a false start does not. Likewise a camera wh
 ``reset_after`` observations were all rejected has locked onto a wrong mode (a single Gaussian
 cannot hold the two-fold ambiguity of a camera that sees the object far away, end-on) and is
 re-initialised from the newest observation.
+
+The gauge camera gets the same two tests, with other answers: a false first detection of the
+gauge places the object again from its next observation; a gauge whose observations keep
+failing the gate (``reset_after`` in a row) means the filter has grown over-confident, e.g. a
+loop closing on accumulated drift, so the whole covariance is inflated (fading memory, by
+``inflation`` at most ``max_inflations`` times) until the gauge's pixel passes, and the loop
+closes instead of the map drifting free of its gauge.
 """
 
 from __future__ import annotations
@@ -42,6 +49,7 @@ class Backend(Protocol):
     def init_camera(self, cam: int, uv_mean: np.ndarray, uv_cov: np.ndarray,
                     phi_var: float) -> None: ...
     def reset_camera(self, cam: int) -> None: ...
+    def inflate(self, factor: float) -> None: ...
     def object_mean(self) -> np.ndarray: ...
     def camera_absolute(self, cam: int) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -58,6 +66,7 @@ class FilterRun:
     step_time_s: np.ndarray            # (T,) wall time of each step's predict + updates
     backend: object = None
     reinitialised: list[int] = field(default_factory=list)
+    inflations: int = 0                # fading-memory inflations forced by the gauge
 
     def poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Camera index -> ((x, y, yaw), cov (3, 3)) for every posed camera."""
@@ -72,7 +81,8 @@ class FilterRun:
 
 def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[CameraModel],
                backend: Backend, pixel_std: float, steps: int | None = None,
-               gate_prob: float = 0.999, reset_after: int = 4,
+               gate_prob: float = 0.999, reset_after: int = 4, inflation: float = 4.0,
+               max_inflations: int = 4,
                progress: Callable[[int, int], None] | None = None) -> FilterRun:
     """Run the online filter over observation rows (t (N,), cam (N,), uv (N, 2)), sorted by t."""
     N = t.size
@@ -89,6 +99,8 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     traj = np.full((T, 4), np.nan)
     times = np.zeros(T)
     reinit: list[int] = []
+    gauge_rows: list[int] = []        # accepted rows of the gauge camera
+    gauge_bad = inflations = 0
     # the gauge: the first row whose ray meets the object plane
     gauge, start = -1, N
     for r in range(N):
@@ -110,13 +122,36 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
             c, o = int(cam[r]), uv[r]
             if c == gauge:
                 if not initialised[c]:
-                    uvm = inverse_projection_uv(models[c], o, pixel_std)
-                    # gauge frame: forward u is +x, rightward v is -y
-                    backend.set_object(np.array([uvm[0][0], -uvm[0][1]]),
-                                       np.diag([1, -1]) @ uvm[1] @ np.diag([1, -1]))
+                    _place_object(backend, models[c], o, pixel_std)
                     initialised[c] = accepted[r] = True
-                else:
-                    accepted[r] = backend.update_known(models[c], o, gate_d2)
+                    gauge_rows = [r]
+                    continue
+                accepted[r] = backend.update_known(models[c], o, gate_d2)
+                if accepted[r]:
+                    gauge_rows.append(r)
+                    gauge_bad = 0
+                    continue
+                gauge_bad += 1
+                if len(gauge_rows) == 1 and gauge_bad >= 2:
+                    # the gauge's first detection was false: place the object again from this
+                    # one (cameras started from the false position fail their own gate and
+                    # restart by the rule above)
+                    accepted[gauge_rows[0]] = False
+                    _place_object(backend, models[c], o, pixel_std)
+                    accepted[r] = True
+                    gauge_rows, gauge_bad = [r], 0
+                elif gauge_bad >= reset_after:
+                    # the gauge cannot be wrong for this long: the filter is over-confident
+                    # (a loop closing on drift). Inflate the whole covariance (fading memory)
+                    # until the gauge's pixel passes the gate, instead of losing the gauge.
+                    for _ in range(max_inflations):
+                        backend.inflate(inflation)
+                        inflations += 1
+                        if backend.update_known(models[c], o, gate_d2):
+                            accepted[r] = True
+                            gauge_rows.append(r)
+                            break
+                    gauge_bad = 0
             elif not initialised[c]:
                 firsts.append(r)
             else:
@@ -158,4 +193,13 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     traj[:t0] = traj[t0]
     if not np.all(np.isfinite(traj)):
         raise SolverError("the filter diverged (non-finite object estimate)")
-    return FilterRun(gauge, t0, traj, accepted, initialised, times, backend, reinit)
+    return FilterRun(gauge, t0, traj, accepted, initialised, times, backend, reinit, inflations)
+
+
+def _place_object(backend: Backend, model: CameraModel, obs: np.ndarray, pixel_std: float
+                  ) -> None:
+    """The gauge sees the object: its position in the gauge frame (forward u is +x,
+    rightward v is -y)."""
+    uvm = inverse_projection_uv(model, obs, pixel_std)
+    backend.set_object(np.array([uvm[0][0], -uvm[0][1]]),
+                       np.diag([1, -1]) @ uvm[1] @ np.diag([1, -1]))

@@ -39,6 +39,7 @@ class LocalUpdate:
     mean: np.ndarray | None  # (n,) posterior
     cov: np.ndarray | None   # (n, n)
     d2: float                # squared Mahalanobis distance of the innovation (min over phi_j)
+    log_evidence: float = np.nan   # log p(obs) under the prior (nan where not computed)
 
 
 def _sqrt_psd(cov: np.ndarray) -> np.ndarray:
@@ -92,7 +93,9 @@ def _gaussian_condition(mean, cov, obs, y, S, P) -> LocalUpdate:
     K = P @ Si                                     # gain
     new_mean = mean + K @ r                        # mu' = mu + K (o - y)
     new_cov = cov - K @ S @ K.T                    # Sigma' = Sigma - K S K'
-    return LocalUpdate(True, new_mean, 0.5 * (new_cov + new_cov.T), float(r @ Si @ r))
+    d2 = float(r @ Si @ r)
+    log_ev = -0.5 * d2 - 0.5 * float(np.linalg.slogdet(S)[1]) - np.log(2 * np.pi)
+    return LocalUpdate(True, new_mean, 0.5 * (new_cov + new_cov.T), d2, log_ev)
 
 
 def phi_grid(phi_mean: float, phi_std: float, step_rad: float, lo: int = 9, hi: int = 361
@@ -110,7 +113,7 @@ def phi_grid(phi_mean: float, phi_std: float, step_rad: float, lo: int = 9, hi: 
 
 def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndarray, h: Obs,
                   phi_index: int, step_rad: float = 0.02, refine_ess: float = 6.0,
-                  kappa: float = 1.0, arcs: tuple = ()) -> LocalUpdate:
+                  kappa: float = 1.0, arcs: tuple = (), rotate_cov: bool = False) -> LocalUpdate:
     """Hybrid conditional linearisation (eq. 9) of the observation; angle at ``phi_index``.
 
     ``arcs``: pairs (i, j) of local indices of 2-vectors x_i - x_j (j None: x_i alone) that turn
@@ -123,10 +126,11 @@ def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndar
     var_phi = float(cov[phi_index, phi_index])
     sd = np.sqrt(max(var_phi, 1e-18))
     phis, d = phi_grid(mean[phi_index], sd, step_rad)
-    res = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, d, kappa, arcs)
+    res = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, d, kappa, arcs, rotate_cov)
     if res is None:
         return LocalUpdate(False, None, None, np.inf)
     out, ess, d2 = res
+    log_ev = out.log_evidence
     if ess < refine_ess:
         # The evidence picked out a few grid points: integrate again on a grid laid over the
         # posterior (same integrand: prior density of phi_j times component evidence).
@@ -134,19 +138,23 @@ def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndar
         a = min(4 * post_sd, np.pi)
         n = 41
         phis = out.mean[phi_index] - a + (np.arange(n) + 0.5) * (2 * a / n)
-        res2 = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, 2 * a / n, kappa, arcs)
+        res2 = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, 2 * a / n, kappa, arcs,
+                            rotate_cov)
         if res2 is not None:
             out = res2[0]
     out.d2 = d2
+    out.log_evidence = log_ev          # the first grid's: it spans the prior over phi
     return out
 
 
-def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=()):
+def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=(), rotate_cov=False):
     n = mean.size
     r_idx = np.array([i for i in range(n) if i != p])
     var_phi = max(float(cov[p, p]), 1e-18)
     g = cov[r_idx, p] / var_phi                                  # regression on phi
     mu_r = mean[r_idx][None] + np.outer(phis - mean[p], g)       # (J, n-1) = E[r | phi_j]
+    J = phis.size
+    T = np.broadcast_to(np.eye(n - 1), (J, n - 1, n - 1)).copy() if rotate_cov else None
     for i, j in arcs:
         # Arc-corrected conditional mean: a 2-vector tied to the camera's frame (the object's
         # offset from the anchor m, or its velocity) turns with phi; the Gaussian's linear
@@ -162,12 +170,22 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=()):
         corr = alpha * (np.outer(np.cos(dl) - 1, rbar) + np.outer(np.sin(dl) - dl, tan))
         ri = [k - (k > p) for k in (i, i + 1)]
         mu_r[:, ri] += corr
+        if rotate_cov:
+            # the spread of the vector about its conditional mean turns with it too:
+            # x_i' = R (x_i - x_j) + x_j, a linear map T_j of the conditional offsets
+            c, s = np.cos(alpha * dl), np.sin(alpha * dl)
+            Rj = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], axis=1)  # (J,2,2)
+            T[:, ri[0]:ri[0] + 2, ri[0]:ri[0] + 2] = Rj
+            if j is not None:
+                rj = j - (j > p)
+                T[:, ri[0]:ri[0] + 2, rj:rj + 2] = np.eye(2) - Rj
     S_c = cov[np.ix_(r_idx, r_idx)] - np.outer(g, cov[p, r_idx])  # Var[r | phi], all j
-    J = phis.size
     Z, w = sigma_points(np.zeros(n - 1), S_c, kappa)             # offsets (m, n-1)
     m = Z.shape[0]
+    Zj = np.broadcast_to(Z, (J, m, n - 1)) if T is None else np.einsum("jab,mb->jma", T, Z)
+    S_cj = S_c[None] if T is None else T @ S_c @ np.swapaxes(T, 1, 2)
     pts = np.empty((J, m, n))
-    pts[:, :, r_idx] = mu_r[:, None, :] + Z[None]
+    pts[:, :, r_idx] = mu_r[:, None, :] + Zj
     pts[:, :, p] = phis[:, None]
     Y, valid = h(pts)                                            # (J, m, 2), (J, m)
     comp_ok = valid.all(axis=1) & np.isfinite(Y).all(axis=(1, 2))
@@ -186,13 +204,13 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=()):
         return None
     S[~comp_ok] = R                       # weight 0 below; any invertible matrix will do
     det = np.where(comp_ok, det, float(np.linalg.det(R)))
-    P = np.einsum("m,mi,jmk->jik", w, Z, dY)                     # (J, n-1, 2)
+    P = np.einsum("m,jmi,jmk->jik", w, Zj, dY)                   # (J, n-1, 2)
     Si = np.stack([np.stack([S[:, 1, 1], -S[:, 0, 1]], -1),
                    np.stack([-S[:, 1, 0], S[:, 0, 0]], -1)], axis=1) / det[:, None, None]
     r = obs - y                                                  # (J, 2)
     K = P @ Si                                                   # (J, n-1, 2)
     mu_post = mu_r + np.einsum("jik,jk->ji", K, r)               # mu_j + K_j (o - y_j)
-    cov_post = S_c[None] - K @ S @ np.swapaxes(K, 1, 2)          # S_c - K_j S_j K_j'
+    cov_post = S_cj - K @ S @ np.swapaxes(K, 1, 2)               # S_c - K_j S_j K_j'
     d2 = np.einsum("jk,jkl,jl->j", r, Si, r)
     _, logdet = np.linalg.slogdet(S)
     full_turn = spacing * J >= 2 * np.pi - 1e-9
@@ -205,6 +223,8 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=()):
     else:
         logp = -0.5 * dphi ** 2 / var_phi
     logw = np.where(comp_ok, logp - 0.5 * d2 - 0.5 * logdet, -np.inf)
+    # p(o) = sum_j p(phi_j) N(o; y_j, S_j) with the prior weights normalised over the grid
+    log_ev = float(np.logaddexp.reduce(logw) - np.logaddexp.reduce(logp) - np.log(2 * np.pi))
     wj = np.exp(logw - logw.max())
     wj /= wj.sum()
     if full_turn:
@@ -224,7 +244,7 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=()):
     new_cov[p, p] = spacing ** 2 / 12
     new_cov += np.einsum("j,ja,jb->ab", wj, dm, dm)
     ess = 1.0 / float(np.sum(wj ** 2))
-    return (LocalUpdate(True, new_mean, 0.5 * (new_cov + new_cov.T), 0.0), ess,
+    return (LocalUpdate(True, new_mean, 0.5 * (new_cov + new_cov.T), 0.0, log_ev), ess,
             float(d2[comp_ok].min()))
 
 

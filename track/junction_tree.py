@@ -1,16 +1,22 @@
 """The junction tree of camera cliques for the Boyen-Koller filter (paper section 6, Fig. 5a).
 
 Cliques are sets of cameras; the object state M belongs to every clique and every separator
-implicitly. Cameras are grouped by *coarse topology* (the paper's footnote 5: gross topology,
-not the precise poses). The default ("chain") is the order in which the marker first reaches
-the cameras, with a window of K consecutive cameras per clique: a path-shaped junction tree.
+implicitly (and, in track.bk, the object's last few positions). Cameras are grouped by *coarse
+topology* (the paper's footnote 5: gross topology, not the precise poses). The default
+("chain") is the order in which the marker first reaches the cameras, with a window of K
+consecutive cameras per clique: a path-shaped junction tree.
+
 The alternative ("tree") uses co-observation: two cameras are neighbours when they see the
-object within ``window`` steps of each other. A maximum spanning tree of that graph,
-rooted at the first camera to see the object, gives each camera a parent; the clique of camera
-i is i with its K-1 nearest ancestors, and clique(i) is joined to clique(parent(i)). A camera
-then appears exactly in the cliques of itself and of its descendants within K-1 generations,
-a connected subtree: the running intersection property holds by construction (checked by
-:meth:`JunctionTree.check`). A path-shaped topology gives sliding windows of K cameras.
+object within ``window`` steps of each other. A maximum spanning tree of that graph, rooted at
+the camera that watches the object most with the first one, gives each camera a parent; the
+clique of camera i is i with its K-1 nearest ancestors, and clique(i) is joined to
+clique(parent(i)). A camera then appears exactly in the cliques of itself and of its
+descendants within K-1 generations, a connected subtree: the running intersection property
+holds by construction (checked by :meth:`JunctionTree.check`). Measured (docs/benchmarks/
+slat_bk.md) it is the better choice where many cameras watch the object at once (the mixed
+room) and much the worse in the corridor and the overhead grid, so "chain" stays the default.
+"blocks" (disjoint groups, separators holding M only) is the structure of BK's conservative
+roll-up.
 
 Everything is plain tuples of ints, so a tree can be sent as JSON.
 """
@@ -108,10 +114,12 @@ def build_junction_tree(t: np.ndarray, cam: np.ndarray, n_cams: int, clique_size
     """Cliques of ``clique_size`` cameras from the coarse topology of the rows (t, cam).
 
     ``strategy``: ``"chain"`` (default) orders the cameras as the marker first reaches them
-    (the walk's own topology) and slides a window of K cameras along that order, so cameras the
-    marker passes one after the other share cliques; ``"tree"`` hangs the cameras from a
+    and slides a window of K cameras along that order; ``"tree"`` hangs the cameras from a
     maximum spanning tree of co-observation counts and gives each camera its K-1 nearest
-    ancestors. ``root``: the camera the tree hangs from (default: the first observed);
+    ancestors; ``"spectral"`` slides the window along the Fiedler order of the co-observation
+    graph; ``"blocks"`` cuts the first-sighting order into disjoint groups of K (separators
+    hold M only, for :class:`track.bk.BKFilter`'s conservative roll-up).
+    ``root``: the camera the tree hangs from (default: the first observed);
     ``exclude``: cameras that carry no state (the gauge camera), left out of every clique.
     Cameras never observed are in no clique.
     """
@@ -138,10 +146,34 @@ def build_junction_tree(t: np.ndarray, cam: np.ndarray, n_cams: int, clique_size
         tree = JunctionTree(cl, tuple((i, i + 1) for i in range(len(cl) - 1)))
         tree.check()
         return tree
+    if strategy == "blocks":
+        # disjoint groups of K cameras in first-sighting order, joined in a path whose
+        # separators hold M only: the structure BKFilter(conservative=True) needs
+        first = {c: int(t[cam == c].min()) for c in seen}
+        order = [c for c in sorted(seen, key=lambda c: (first[c], c)) if c not in exclude]
+        cl = tuple(tuple(order[i:i + clique_size]) for i in range(0, len(order), clique_size))
+        tree = JunctionTree(cl or ((),), tuple((i, i + 1) for i in range(len(cl) - 1)))
+        tree.check()
+        return tree
     if strategy != "tree":
-        raise ValueError(f"strategy must be 'chain', 'spectral' or 'tree', got {strategy!r}")
+        raise ValueError("strategy must be 'tree', 'chain', 'spectral' or 'blocks', "
+                         f"got {strategy!r}")
     root = int(cam[np.argmin(t)]) if root is None else root
-    W = coobservation(t, cam, n_cams, window)[np.ix_(seen, seen)]
+    W_all = coobservation(t, cam, n_cams, window)
+    if root in exclude:
+        # a stateless root (the gauge) would leave an empty clique and take a slot from each
+        # of its children: hang the tree from the camera that watches the object with it most
+        # (ties: the first to see the object)
+        rest = [c for c in seen if c not in exclude]
+        if rest:
+            first_t = {c: int(t[cam == c].min()) for c in rest}
+            root = max(rest, key=lambda c: (W_all[root, c], -first_t[c], -c))
+    seen = [c for c in seen if c not in exclude]
+    if not seen:
+        return JunctionTree(((),), ())
+    if len(seen) <= clique_size:
+        return JunctionTree((tuple(seen),), ())
+    W = W_all[np.ix_(seen, seen)]
     # keep the graph connected: a tiny weight for temporal proximity between every pair
     first = {c: t[cam == c] for c in seen}
     n = len(seen)

@@ -17,7 +17,14 @@ import numpy as np
 from track.hybrid import LocalUpdate, ekf_update, hybrid_update, unscented_update
 from track.motion import OBJECT_DIM, predict_gaussian, process_noise
 from track.observation import CameraModel
-from track.rop import ROP_DIM, init_block, rop_to_absolute, to_absolute_gaussian, wrap
+from track.rop import (
+    ROP_DIM,
+    init_block,
+    reanchor,
+    rop_to_absolute,
+    to_absolute_gaussian,
+    wrap,
+)
 
 __all__ = [
     "LINEARISATIONS", "JointKF", "conditional_update", "init_absolute_block", "local_update",
@@ -121,7 +128,7 @@ class JointKF:
 
     def __init__(self, models: list[CameraModel], pixel_std: float, velocity_std: float,
                  linearisation: str = "hybrid", initial_speed_std: float = 0.5,
-                 phi_step_rad: float = 0.02):
+                 phi_step_rad: float = 0.02, reanchor_rop: bool = True):
         if linearisation not in LINEARISATIONS:
             raise ValueError(f"linearisation must be one of {LINEARISATIONS}")
         self.models = models
@@ -134,6 +141,7 @@ class JointKF:
         self.R = np.eye(2) * pixel_std ** 2
         self.Q = process_noise(velocity_std)
         self.phi_step_rad = phi_step_rad
+        self.reanchor = reanchor_rop
 
     def idx(self, cam: int) -> np.ndarray:
         s = OBJECT_DIM + self.block * cam
@@ -169,6 +177,8 @@ class JointKF:
         ang = np.array([len(a) - 1])
         conditional_update(self.mean, self.cov, a, res.mean, res.cov, angles=ang)
         self.mean[a[-1]] = wrap(self.mean[a[-1]])
+        if self.kind == "hybrid" and self.reanchor:
+            reanchor(self.mean, self.cov, OBJ_POS, self.idx(cam))
         return True
 
     def init_camera(self, cam: int, uv_mean: np.ndarray, uv_cov: np.ndarray,
@@ -177,6 +187,11 @@ class JointKF:
             init_block(self.mean, self.cov, OBJ_POS, self.idx(cam), uv_mean, uv_cov, 0.0, phi_var)
         else:
             init_absolute_block(self.mean, self.cov, self.idx(cam), uv_mean, uv_cov)
+
+    def inflate(self, factor: float) -> None:
+        """Fading memory: every covariance times ``factor`` (the engine's answer to a gauge
+        whose observations keep failing the gate)."""
+        self.cov *= factor
 
     def reset_camera(self, cam: int) -> None:
         i = self.idx(cam)

@@ -42,6 +42,22 @@ class CameraModel:
     def dz_m(self) -> float:
         return self.object_height_m - self.height_m
 
+    @property
+    def max_radius2(self) -> float:
+        """Squared normalised radius where the radial distortion folds back (r_d stops growing
+        with r): rays beyond it do not reach the image through a real lens, and the polynomial
+        would put them at a second, wrong place. inf without such a fold."""
+        cached = self.__dict__.get("_max_r2")
+        if cached is None:
+            k1, k2, _, _, k3, k4, k5, k6 = self.dist
+            r = np.linspace(0.0, 4.0, 8001)
+            r2 = r * r
+            rd = r * (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+            fold = np.flatnonzero(np.diff(rd) <= 0)
+            cached = float(r2[fold[0]]) if fold.size else np.inf
+            object.__setattr__(self, "_max_r2", cached)
+        return cached
+
     # ---------------------------------------------------------------- forward model
     def camera_coords(self, obj_xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Object in camera coordinates: obj_xy (..., 2), pose (..., 3) (x, y, yaw) -> (..., 3)."""
@@ -55,12 +71,14 @@ class CameraModel:
         return np.stack([-b, -(st * a + ct * dz), ct * a - st * dz], axis=-1)
 
     def project(self, obj_xy: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels (..., 2) of the object and a validity mask (...,): in front of the camera."""
+        """Pixels (..., 2) of the object and a validity mask (...,): in front of the camera and
+        inside the radius where the lens distortion folds back."""
         X = self.camera_coords(np.asarray(obj_xy, float), np.asarray(pose, float))
         z = X[..., 2]
         ok = z > MIN_DEPTH_M
         zs = np.where(ok, z, 1.0)
         xn, yn = X[..., 0] / zs, X[..., 1] / zs
+        ok &= xn * xn + yn * yn < self.max_radius2
         xd, yd = self._distort(xn, yn)
         K = self.K
         u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]

@@ -17,6 +17,7 @@ import numpy as np
 __all__ = [
     "ROP_DIM",
     "init_block",
+    "reanchor",
     "rop_jacobian",
     "rop_to_absolute",
     "to_absolute_gaussian",
@@ -79,6 +80,65 @@ def init_block(mean: np.ndarray, cov: np.ndarray, obj: np.ndarray, cam: np.ndarr
     cov[np.ix_(uv, uv)] = uv_cov
     mean[phi] = phi_mean
     cov[phi, phi] = phi_var
+
+
+def reanchor(mean: np.ndarray, cov: np.ndarray, obj: np.ndarray, cam: np.ndarray,
+             max_phi_std_rad: float = 0.35, n_quad: int = 24) -> bool:
+    """Move a camera's ROP anchor to the object's current position, in place.
+
+    The block (m, u, v, phi) becomes (M, u', v', phi) with (u', v') = A(phi) (M - m) + (u, v), the
+    same camera pose (A(phi) = [[c, s], [s, -c]], its own inverse). Why: given phi, the object's
+    offset from the anchor turns with phi (M - m = A(phi) (u' - u, v' - v)), an arc that a single
+    Gaussian holds only as its tangent; the error grows with |M - m|, and once it exceeds the
+    pixel noise each update reads it as evidence on phi, so a camera that watches the object
+    travel across its view grows over-confident in its yaw (measured on chains of overhead
+    cameras). Re-anchored after every update, |M - m| stays one step of motion, while (u', v')
+    is pinned by the pixels and nearly independent of phi, so the Gaussian fits again.
+
+    Given phi the map is linear; the moments of the new block and its cross-covariances with
+    every other variable are integrated over phi ~ N(mean, var) by Gauss-Hermite quadrature
+    (exact for the quadratic terms, so the rest of the state keeps its moments):
+
+        b_j = F_j E[r | phi_j],  E b = sum_j w_j b_j
+        Cov(b) = sum_j w_j (F_j S F_j' + (b_j - E b)(b_j - E b)')
+        Cov(x, b) = Cov(x, r | phi) (sum_j w_j F_j)' + g_x sum_j w_j (phi_j - mu)(b_j - E b)'
+
+    with r = (M, m, u, v), S = Cov(r | phi), g_x = Sigma_x,phi / var(phi). Skipped (returns
+    False) while the yaw is broad: collapsing the arc of M - m around a ring would blur the ring.
+    ``obj``: the 2 indices of the object position; ``cam``: the 5 indices of the block.
+    """
+    p = int(cam[PHI])
+    var = float(cov[p, p])
+    if not 0.0 < var <= max_phi_std_rad ** 2:
+        return False
+    sd = np.sqrt(var)
+    x, w = np.polynomial.hermite_e.hermegauss(n_quad)
+    w = w / w.sum()
+    dphi = sd * x                                        # phi_j - mu  (J,)
+    r = np.concatenate([obj, cam[:4]])
+    g = cov[:, p] / var                                  # (n,)
+    Cxr = cov[:, r] - var * np.outer(g, g[r])            # Cov(x, r | phi)  (n, 6)
+    S = Cxr[r]
+    mu_r = mean[r][None] + np.outer(dphi, g[r])          # (J, 6)
+    c, s = np.cos(mean[p] + dphi), np.sin(mean[p] + dphi)
+    A = np.stack([np.stack([c, s], -1), np.stack([s, -c], -1)], axis=1)    # (J, 2, 2)
+    F = np.zeros((dphi.size, 4, 6))                      # (m', u', v') = F_j (M, m, u, v)
+    F[:, 0:2, 0:2] = np.eye(2)
+    F[:, 2:4, 0:2] = A
+    F[:, 2:4, 2:4] = -A
+    F[:, 2:4, 4:6] = np.eye(2)
+    b = np.einsum("jab,jb->ja", F, mu_r)                 # (J, 4)
+    Eb = w @ b
+    db = b - Eb
+    Fbar = np.einsum("j,jab->ab", w, F)
+    Cbb = np.einsum("j,jab,bc,jdc->ad", w, F, S, F) + np.einsum("j,ja,jb->ab", w, db, db)
+    Cxb = Cxr @ Fbar.T + np.outer(g, (w * dphi) @ db)    # (n, 4)
+    blk = cam[:4]
+    mean[blk] = Eb
+    cov[blk, :] = Cxb.T
+    cov[:, blk] = Cxb
+    cov[np.ix_(blk, blk)] = 0.5 * (Cbb + Cbb.T)
+    return True
 
 
 def to_absolute_gaussian(mean5: np.ndarray, cov5: np.ndarray, step_rad: float = 0.01,

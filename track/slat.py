@@ -13,10 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from track.bk import BKFilter
+from track.bk import LAGS, BKFilter
 from track.engine import FilterRun, run_filter
 from track.junction_tree import JunctionTree, build_junction_tree
 from track.kf import JointKF
+from track.kf_mixture import MixtureKF
 from track.observation import models_from_scenario
 from track.scenario import Scenario
 
@@ -68,10 +69,18 @@ def _result(method: str, sc: Scenario, run: FilterRun, **info) -> SlatResult:
 
 
 def run_kf(sc: Scenario, linearisation: str = "hybrid",
-           progress: Callable[[int, int], None] | None = None) -> SlatResult:
-    """The joint KF with the given linearisation (hybrid, rop-ukf, abs-ukf, abs-ekf)."""
+           progress: Callable[[int, int], None] | None = None,
+           reanchor: bool = True, young_mixture: bool = False) -> SlatResult:
+    """The joint KF with the given linearisation (hybrid, rop-ukf, abs-ukf, abs-ekf);
+    ``reanchor``: move each ROP anchor to the object after every update (track.rop.reanchor);
+    ``young_mixture`` (hybrid only): hold a newly seen camera as a mixture over its yaw until
+    the yaw is narrow (track.kf_mixture)."""
     models = models_from_scenario(sc)
-    kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std, linearisation)
+    if linearisation == "hybrid" and young_mixture:
+        kf = MixtureKF(models, sc.pixel_noise_std, sc.velocity_noise_std, reanchor_rop=reanchor)
+    else:
+        kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std, linearisation,
+                     reanchor_rop=reanchor)
     run = run_filter(sc.t, sc.cam, sc.uv, models, kf, sc.pixel_noise_std, steps=sc.steps,
                      progress=progress)
     return _result("kf", sc, run, linearisation=linearisation)
@@ -85,14 +94,20 @@ def junction_tree_for(sc: Scenario, clique_size: int, gauge: int | None = None) 
 
 
 def run_bk(sc: Scenario, clique_size: int = 3,
-           progress: Callable[[int, int], None] | None = None) -> SlatResult:
-    """Centralised BK with cliques of ``clique_size`` cameras; per-camera marginals out."""
+           progress: Callable[[int, int], None] | None = None,
+           reanchor: bool = True, lags: int = LAGS) -> SlatResult:
+    """Centralised BK with cliques of ``clique_size`` cameras; per-camera marginals out.
+
+    ``lags``: past object positions kept in every clique (:data:`track.bk.LAGS`; 0 is the
+    paper's BK). ``reanchor=False, lags=0`` is what the distributed filter (whose evidence
+    factors live on fixed variables) runs."""
     models = models_from_scenario(sc)
     tree = junction_tree_for(sc, clique_size)
-    bk = BKFilter(models, tree, sc.pixel_noise_std, sc.velocity_noise_std)
+    bk = BKFilter(models, tree, sc.pixel_noise_std, sc.velocity_noise_std, reanchor_rop=reanchor,
+                  lags=lags)
     run = run_filter(sc.t, sc.cam, sc.uv, models, bk, sc.pixel_noise_std, steps=sc.steps,
                      progress=progress)
-    return _result("bk", sc, run, clique_size=clique_size, cliques=len(tree.cliques),
+    return _result("bk", sc, run, clique_size=clique_size, cliques=len(tree.cliques), lags=lags,
                    messages=bk.messages)
 
 
