@@ -9,6 +9,8 @@ Sections (numbers go to docs/benchmarks/coverage.md):
    best coverage known (long runs, HiGHS on the MILP, the exact LP relaxation);
 3. hall (40 cameras, 128,061 points, 11 x 11 poses), M = 1, 60 s;
 4. office with M = 2, 30 s: plain greedy vs the solver, and the bound;
+4b. office with M = 2 and a minimum angle between the two rays (``--angle-deg``), 30 s:
+   found coverage, bound, gap, and what a plan made without the angle gets under it;
 5. furnished rooms (10-50 boxes): what ignoring the obstacles claims vs what it gets;
 6. the LP relaxation's integrality gap on an instance small enough to prove optimal.
 """
@@ -177,6 +179,56 @@ def section_m2(limit_s: float, long_runs) -> dict:
     return row
 
 
+def section_m2_angle(limit_s: float, angle_deg: float, long_runs, bound_s: float,
+                     milp_s: float) -> dict:
+    """Office, M = 2 with a minimum angle between the two rays (rig/coverage/angles.py)."""
+    from rig.coverage.angles import bound_table
+    from rig.coverage.evaluate import evaluate
+
+    inst = S.office(M=2)
+    inst.min_ray_angle_deg = angle_deg
+    t0 = time.monotonic()
+    T = build_table(inst)
+    t_table = time.monotonic() - t0
+    tw = T.total_weight
+    g = greedy(T)
+    s = Search(T, g)
+    plain = s.value
+    local_search(s, time.monotonic() + 60, pairs=False)
+    plan = run_plan(inst, limit_s)
+    best = max(plan["covered_weight"], best_known(T, long_runs))
+    # the plan made without the angle, judged with it: what ignoring the constraint gets
+    free = S.office(M=2)
+    plan_free = solve(free, time_limit_s=limit_s)
+    true_free = evaluate(inst, {n: (p["pan_deg"], p["tilt_deg"])
+                                for n, p in plan_free["poses"].items()})["coverage"]
+    # the bound: the relaxation (bound_table) vs the plain M = 2 table, same time, same target
+    B = bound_table(T)
+    b_rel, _, st_rel = lagrangian_bound(B, bound_s, lower=best)
+    b_free, _, st_free = lagrangian_bound(build_table(free), bound_s, lower=best)
+    row = {"min_ray_angle_deg": angle_deg, "points": T.total_count, "classes": T.A.shape[1],
+           "seconds_table": t_table, "nonzeros": T.A.nnz, "nonzeros_relaxed": B.A.nnz,
+           "plain_greedy": plain / tw, "greedy_plus_local_search": s.value / tw, "plan": plan,
+           "best_known": best / tw, "of_best_known": plan["covered_weight"] / best,
+           "bound_gap_of_plan": plan["upper_bound"] / plan["coverage"] - 1,
+           "free_plan_claims": plan_free["coverage"], "free_plan_with_angle": true_free,
+           "long_bound_relaxed": b_rel / tw, "long_bound_ignoring_angle": b_free / tw,
+           "bound_seconds": bound_s, "bound_iterations": [st_rel["iterations"],
+                                                          st_free["iterations"]]}
+    # a check of the search against HiGHS on the exact MILP, on a coarser office it can handle
+    small = S.office(M=2, spacing=0.5)
+    small.min_ray_angle_deg = angle_deg
+    Ts = build_table(small)
+    _, v_small, _ = solve_heuristic(Ts, 5.0)
+    r = solve_milp(Ts, milp_s)
+    row["office_0.5m"] = {"points": Ts.total_count, "search_5s": v_small / Ts.total_weight,
+                          "highs_seconds": milp_s, "highs_coverage": r.value / Ts.total_weight,
+                          "highs_optimal": r.optimal, "highs_bound":
+                          None if r.bound is None else r.bound / Ts.total_weight}
+    log("m2_angle", json.dumps(row))
+    return row
+
+
 def section_obstacles(limit_s: float) -> list[dict]:
     out = []
     for n_boxes in (10, 20, 30, 50):
@@ -221,7 +273,10 @@ def main() -> int:
     ap.add_argument("--json", default="out/bench_coverage.json")
     ap.add_argument("--no-reference", action="store_true",
                     help="skip the slow reference runs (HiGHS MILP/LP, long bound)")
+    ap.add_argument("--angle-deg", type=float, default=20.0,
+                    help="office_m2_angle: minimum angle between the two rays (default 20)")
     ap.add_argument("--only", help="comma-separated sections: table2,office,hall,office_m2,"
+                                   "office_m2_angle,"
                                    "obstacles,integrality")
     args = ap.parse_args()
     q = args.quick
@@ -243,6 +298,10 @@ def main() -> int:
                                     0, 0, 240.0 if ref else 0)
     if want("office_m2"):
         res["office_m2"] = section_m2(30.0, [(10, 1)] if q else [(120, 1)])
+    if want("office_m2_angle"):
+        res["office_m2_angle"] = section_m2_angle(30.0, args.angle_deg,
+                                                  [(10, 1)] if q else [(120, 1), (120, 2)],
+                                                  10.0 if q else 60.0, 10.0 if q else 120.0)
     if want("obstacles"):
         res["obstacles"] = section_obstacles(3.0 if q else 10.0)
     if want("integrality"):

@@ -37,7 +37,7 @@ def column_coverage(inst: CoverageInstance, poses: Mapping[str, tuple[float, flo
     valid = np.ones(X.shape[0], bool)
     for lo, hi in inst.obstacles:
         valid &= ~np.all((lo < X) & (hi > X), axis=1)
-    covered = valid & (ev["seen_by"] >= inst.min_cameras)
+    covered = ev["covered_points"]        # M-fold, and the ray angle when the instance sets it
     xs, xi = np.unique(np.round(X[:, 0], 9), return_inverse=True)
     ys, yi = np.unique(np.round(X[:, 1], 9), return_inverse=True)
     tot = np.zeros((ys.size, xs.size))
@@ -97,7 +97,7 @@ def coverage_rerun(inst: CoverageInstance, plan: Mapping[str, Any], path: str | 
         for step, poses in enumerate((_poses(inst, None), _poses(inst, plan))):
             viz.step("plan", step)
             ev = evaluate(inst, poses)
-            ok = ev["seen_by"] >= inst.min_cameras
+            ok = ev["covered_points"]
             colors = np.where(ok[:, None], [[40, 200, 80]], [[200, 60, 60]]).astype(np.uint8)
             viz.points("world/grid", X, colors=colors, radius_m=0.03)
             for name, cam in inst.cameras.items():

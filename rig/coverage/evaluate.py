@@ -47,11 +47,30 @@ def _blocked(c: np.ndarray, X: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np
     return t0 < t1
 
 
+def _good_angle(Da: np.ndarray, Db: np.ndarray, min_angle_deg: float) -> np.ndarray:
+    """(P,) the rays Da, Db (P, 3) differ by a .. 180 - a degrees: |cos theta| <= cos a.
+
+    The arithmetic is the one :mod:`rig.coverage.angles` documents (component sums in x, y, z
+    order, no arccos), so that a ray pair exactly at the limit is decided alike.
+    """
+    cos_a = np.cos(np.deg2rad(min_angle_deg))
+    ax, ay, az = Da[:, 0], Da[:, 1], Da[:, 2]
+    bx, by, bz = Db[:, 0], Db[:, 1], Db[:, 2]
+    dot = ax * bx + ay * by + az * bz
+    na = np.sqrt(ax * ax + ay * ay + az * az)
+    nb = np.sqrt(bx * bx + by * by + bz * bz)
+    return np.abs(dot) <= cos_a * (na * nb)
+
+
 def evaluate(inst: CoverageInstance, poses: Mapping[str, tuple[float, float]]) -> dict:
     """Coverage of ``poses`` (camera -> (pan_deg, tilt_deg)); every camera needs a pose.
 
-    Returns ``{"coverage", "covered", "total", "covered_weight", "total_weight", "seen_by"}``,
-    ``seen_by`` (P,) the number of cameras that see each point (0 for excluded points).
+    With ``inst.min_ray_angle_deg`` = a, a point also needs two of the cameras that see it
+    whose rays to it (from the camera centres) differ by a .. 180 - a degrees.
+
+    Returns ``{"coverage", "covered", "total", "covered_weight", "total_weight", "seen_by",
+    "covered_points"}``, ``seen_by`` (P,) the number of cameras that see each point (0 for
+    excluded points), ``covered_points`` (P,) bool, the point counts as covered.
     """
     X = inst.grid()
     w = np.ones(X.shape[0]) if inst.weights is None else np.asarray(inst.weights, float)
@@ -59,6 +78,7 @@ def evaluate(inst: CoverageInstance, poses: Mapping[str, tuple[float, float]]) -
     valid = np.ones(X.shape[0], dtype=bool)
     for lo, hi in inst.obstacles:
         valid &= ~np.all((lo < X) & (hi > X), axis=1)
+    masks = []
     for name, cam in inst.cameras.items():
         if name not in poses:
             raise FormatError(f"no pose for camera {name!r}")
@@ -67,12 +87,23 @@ def evaluate(inst: CoverageInstance, poses: Mapping[str, tuple[float, float]]) -
         for lo, hi in inst.obstacles:
             sees &= ~_blocked(cam.position, X, lo, hi)
         counts += sees & valid
+        masks.append(sees & valid)
     covered = valid & (counts >= inst.min_cameras)
+    angle = getattr(inst, "min_ray_angle_deg", None)
+    if angle is not None:
+        cams = list(inst.cameras.values())
+        pair_seen = np.zeros(X.shape[0], dtype=bool)
+        for a in range(len(cams)):
+            for b in range(a + 1, len(cams)):
+                both = np.flatnonzero(masks[a] & masks[b] & ~pair_seen)
+                ok = _good_angle(X[both] - cams[a].position, X[both] - cams[b].position, angle)
+                pair_seen[both[ok]] = True
+        covered &= pair_seen
     tw = float(w[valid].sum())
     cw = float(w[covered].sum())
     return {"coverage": cw / tw if tw > 0 else 0.0, "covered": int(covered.sum()),
             "total": int(valid.sum()), "covered_weight": cw, "total_weight": tw,
-            "seen_by": np.where(valid, counts, 0)}
+            "seen_by": np.where(valid, counts, 0), "covered_points": covered}
 
 
 def vision_graph_components(inst: CoverageInstance, poses: Mapping[str, tuple[float, float]],

@@ -14,6 +14,13 @@ product gives the exact value of every pose of camera n.
   poses, or nudge 1-3 cameras of a neighbourhood by one pan or tilt step; repair by a work-list
   local search (only cameras whose neighbours moved are re-examined); threshold acceptance
   (up to ``ACCEPT_WORSE`` worse early on, nothing at the end); the best state is kept apart.
+
+With a minimum ray angle (:mod:`rig.coverage.angles`) the state also keeps which camera sees
+which class (``S``), the good pairs among a class's seers (``pc``) and, per camera, how many
+of its good partners see each class (``G``); a camera's gains stay
+one sparse product (a class is completed by camera n when, without n, it lacks only n's count
+or only a good pair that n forms with a current seer), and pair moves stay exact (the covered
+indicator of each class for the four seen/unseen combinations of the two cameras).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from rig.coverage.angles import Partners, covered_rule, greedy_with_angle, pair_counts
 from rig.coverage.constraints import VisionGraph
 from rig.coverage.visibility import VisibilityTable
 
@@ -50,11 +58,19 @@ class Search:
         self.compact = compact_blocks(T)
         self.choice = np.asarray(self.choice, dtype=np.int64).copy()
         self.cnt = T.counts_of(self.choice).astype(np.int64)
+        self.partners = partners_of(T)
+        if self.partners is not None:
+            self.S = T.sees(self.choice)                    # (N, J) camera sees class
+            self.pc = pair_counts(T, self.S)                # (J,) good pairs among seers
+            self.G = self.partners.partner_counts(self.S)   # (N, J) good partners seeing
 
     @property
     def value(self) -> float:
         """Covered weight."""
-        return float(self.table.weights[self.cnt >= self.table.min_cameras].sum())
+        M = self.table.min_cameras
+        if self.partners is None:
+            return float(self.table.weights[self.cnt >= M].sum())
+        return float(self.table.weights[covered_rule(self.cnt, self.pc, M)].sum())
 
     @property
     def score(self) -> float:
@@ -70,8 +86,20 @@ class Search:
     def set(self, n: int, k: int) -> None:
         if k == self.choice[n]:
             return
-        self.cnt[self.row(n, self.choice[n])] -= 1
-        self.cnt[self.row(n, k)] += 1
+        old, new = self.row(n, self.choice[n]), self.row(n, k)
+        if self.partners is not None:
+            _, B, _ = self.compact[n]
+            k0 = self.choice[n]
+            # G[n] (n's good partners seeing a class) does not depend on n's own pose
+            self.pc[old] -= self.G[n, old]
+            self.pc[new] += self.G[n, new]
+            Gf = self.G.reshape(-1)
+            Gf[self.partners.flat(n, B.indices[B.indptr[k0]:B.indptr[k0 + 1]])] -= 1
+            Gf[self.partners.flat(n, B.indices[B.indptr[k]:B.indptr[k + 1]])] += 1
+            self.S[n, old] = False
+            self.S[n, new] = True
+        self.cnt[old] -= 1
+        self.cnt[new] += 1
         self.choice[n] = k
 
     def gains(self, n: int) -> np.ndarray:
@@ -80,6 +108,14 @@ class Search:
         cols, B, Wc = self.compact[n]
         cnt = self.cnt[cols]
         k = self.choice[n]
+        if self.partners is not None:
+            mine = self.S[n, cols]
+            cnt = cnt - mine
+            g = self.G[n, cols]
+            pc = self.pc[cols] - mine * g
+            completes = ((cnt + 1 >= M) & ((pc >= 1) | (g >= 1))
+                         & ~((cnt >= M) & (pc >= 1)))
+            return B @ np.where(completes, Wc, 0.0)
         cnt[B.indices[B.indptr[k]:B.indptr[k + 1]]] -= 1
         return B @ np.where(cnt == M - 1, Wc, 0.0)
 
@@ -98,17 +134,10 @@ class Search:
 
     def pair_move(self, a: int, b: int) -> bool:
         """Re-choose cameras a and b jointly (exactly); True if the value went up."""
-        M = self.table.min_cameras
-        W = self.table.weights
-        cnt = self.cnt.copy()
-        cnt[self.row(a, self.choice[a])] -= 1
-        cnt[self.row(b, self.choice[b])] -= 1
-        e1 = np.where(cnt == M - 1, W, 0.0)          # need one more camera
-        e2 = np.where(cnt == M - 2, W, 0.0)          # need both
-        d = e2 - e1
+        ea, eb, d = self._pair_terms(a, b)
         nz = np.flatnonzero(d)
         Ba, Bb = self.blocks[a], self.blocks[b]
-        val = (Ba @ e1)[:, None] + (Bb @ e1)[None, :]
+        val = (Ba @ ea)[:, None] + (Bb @ eb)[None, :]
         if nz.size:
             Ca = Ba[:, nz]
             Cb = Bb[:, nz]
@@ -120,6 +149,48 @@ class Search:
         self.set(a, int(ka))
         self.set(b, int(kb))
         return True
+
+    def _pair_terms(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(J,) x3: covered weight gained by a alone, by b alone, and the interaction.
+
+        With the others fixed, class j is covered as c(s_a, s_b) for the four seen/unseen
+        combinations; value = c00 + (c10 - c00) s_a + (c01 - c00) s_b
+        + (c11 - c10 - c01 + c00) s_a s_b, weighted.
+        """
+        M = self.table.min_cameras
+        W = self.table.weights
+        if self.partners is None:
+            cnt = self.cnt.copy()
+            cnt[self.row(a, self.choice[a])] -= 1
+            cnt[self.row(b, self.choice[b])] -= 1
+            e1 = np.where(cnt == M - 1, W, 0.0)          # need one more camera
+            e2 = np.where(cnt == M - 2, W, 0.0)          # need both
+            return e1, e1, e2 - e1
+        P = self.partners
+        sa, sb = self.S[a].astype(float), self.S[b].astype(float)
+        ga, gb = self.G[a].astype(float), self.G[b].astype(float)
+        gab = P.pair_good(a, b)
+        cnt0 = self.cnt - sa - sb
+        pc0 = self.pc - sa * ga - sb * gb + sa * sb * gab      # pairs with neither a nor b
+        ga0, gb0 = ga - sb * gab, gb - sa * gab                # partners other than b / a
+
+        def cov(x: float, y: float) -> np.ndarray:
+            ok = (cnt0 + x + y >= M) & (pc0 + x * ga0 + y * gb0 + x * y * gab >= 1)
+            return ok.astype(float)
+
+        c00, c10, c01, c11 = cov(0, 0), cov(1, 0), cov(0, 1), cov(1, 1)
+        return W * (c10 - c00), W * (c01 - c00), W * (c11 - c10 - c01 + c00)
+
+
+def partners_of(table: VisibilityTable) -> Partners | None:
+    """The angle constraint's partner lists (cached on the table), None without the angle."""
+    if table.good is None:
+        return None
+    cached = getattr(table, "_partners", None)
+    if cached is None:
+        cached = Partners(table)
+        table._partners = cached
+    return cached
 
 
 def compact_blocks(table: VisibilityTable) -> list[tuple[np.ndarray, sp.csr_matrix, np.ndarray]]:
@@ -148,6 +219,8 @@ def greedy(table: VisibilityTable, rng: np.random.Generator | None = None,
     ``order_noise`` > 0 perturbs the gains multiplicatively (randomised restarts).
     """
     T = table
+    if T.good is not None:
+        return greedy_with_angle(T, partners_of(T), compact_blocks(T), rng, order_noise)
     M = T.min_cameras
     blocks = [T.block(n) for n in range(T.n_cameras)]
     cnt = np.zeros(T.A.shape[1], dtype=np.int64)

@@ -59,6 +59,9 @@ class CoverageInstance:
     weights: np.ndarray | None = None  # (N,)
     obstacles: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     min_overlap: int = 0        # > 0: keep the vision graph connected (points in common)
+    # M >= 2 only: a covered point needs two of its cameras whose rays to it differ by
+    # a .. 180 - a degrees (rig.coverage.angles); None: no such constraint
+    min_ray_angle_deg: float | None = None
 
     def grid(self) -> np.ndarray:
         """(N, 3) the points to cover: given points, or the room grid (design section 4)."""
@@ -123,7 +126,18 @@ def parse_instance(doc: Any, at: Where) -> CoverageInstance:
             raise (oa / "max").error("expected max >= min on every axis")
         obstacles.append((omin, omax))
     min_overlap = integer(d.get("min_overlap", 0), at / "min_overlap", min=0)
-    return CoverageInstance(lo, hi, spacing, M, cams, points, weights, obstacles, min_overlap)
+    angle = None
+    if d.get("min_ray_angle_deg") is not None:
+        aa = at / "min_ray_angle_deg"
+        angle = number(d["min_ray_angle_deg"], aa)
+        if not 0.0 < angle < 90.0:
+            raise aa.expected("an angle between 0 and 90 degrees (both excluded; omit the "
+                              "field for no angle constraint)", d["min_ray_angle_deg"])
+        if M < 2:
+            raise aa.error(f"a minimum angle between two rays needs min_cameras >= 2, "
+                           f"got min_cameras {M}")
+    return CoverageInstance(lo, hi, spacing, M, cams, points, weights, obstacles, min_overlap,
+                            angle)
 
 
 def read_instance(path: str | Path) -> CoverageInstance:
@@ -151,6 +165,8 @@ def instance_doc(inst: CoverageInstance) -> dict[str, Any]:
         doc["obstacles"] = [{"min": lo, "max": hi} for lo, hi in inst.obstacles]
     if inst.min_overlap:
         doc["min_overlap"] = inst.min_overlap
+    if inst.min_ray_angle_deg is not None:
+        doc["min_ray_angle_deg"] = inst.min_ray_angle_deg
     return doc
 
 

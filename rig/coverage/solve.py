@@ -5,8 +5,11 @@ Strategy (measured in docs/benchmarks/coverage.md):
 1. Build the visibility table (design section 3 with occlusion; points merged into classes).
 2. Small instances (the table has few nonzeros): the compact MILP with HiGHS, proven optimal.
 3. Otherwise, or when the MILP runs out of time: greedy + local search + perturbation restarts
-   for a third of the remaining time, then the Lagrangian bound (projected subgradient) for most
-   of the rest, then the search again with whatever time is left.
+   for a third of the remaining time, then the upper bound for most of the rest, then the
+   search again with whatever time is left. The bound: up to LP_MAX_NNZ table nonzeros the LP
+   relaxation by row generation and then the tighter pair relaxation (:mod:`rig.coverage.
+   lp_bound`, HiGHS; it stops when converged, the search then gets the rest); beyond, the
+   Lagrangian bound by projected subgradient (:mod:`rig.coverage.bound`).
 
 ``optimal`` is true only when proven (HiGHS at zero gap, or a bound the found coverage reaches);
 ``upper_bound`` is a proven bound on the coverage any poses from the candidate samples can reach.
@@ -20,11 +23,14 @@ from typing import Any
 
 import numpy as np
 
+from rig.coverage.angles import bound_table
 from rig.coverage.bound import dual_value, lagrangian_bound
 from rig.coverage.constraints import VisionGraph
 from rig.coverage.evaluate import evaluate
 from rig.coverage.heuristic import solve_heuristic
 from rig.coverage.instance import CoverageInstance
+from rig.coverage.lp_bound import available as lp_available
+from rig.coverage.lp_bound import tight_bound
 from rig.coverage.milp import solve_milp
 from rig.coverage.visibility import VisibilityTable, build_table
 
@@ -34,6 +40,11 @@ MILP_MAX_NNZ = 200_000      # HiGHS proves these in seconds; beyond, the heurist
 # The search reaches its plateau early; the subgradient bound converges slowly, so it gets more.
 SEARCH_SHARE = 0.35         # of the time left after the table
 BOUND_SHARE = 0.7           # of the time left after the first search
+# With the LP and pair bounds (tables up to LP_MAX_NNZ nonzeros): the bound stops when it has
+# converged, so it may have most of the time; the search gets whatever it leaves.
+LP_MAX_NNZ = 4_000_000
+LP_SEARCH_SHARE = 0.25
+LP_BOUND_SHARE = 0.95
 
 
 def _proven(table: VisibilityTable, value: float, bound: float) -> bool:
@@ -69,6 +80,8 @@ def plan_from_choice(instance: CoverageInstance, table: VisibilityTable, choice:
         "covered_weight": value,
         "total_weight": tw,
     }
+    if table.min_ray_angle_deg is not None:
+        plan["min_ray_angle_deg"] = table.min_ray_angle_deg
     if extra:
         plan.update(extra)
     return plan
@@ -109,15 +122,29 @@ def solve(instance: CoverageInstance, time_limit_s: float = 60.0, seed: int = 0,
     # Search, bound, search.
     left = max(0.0, deadline - time.monotonic())
     mo = instance.min_overlap
-    choice, value, st = solve_heuristic(table, SEARCH_SHARE * left, seed=seed, init=milp_choice,
+    btable = bound_table(table)     # with a ray angle: a relaxation without it (angles.py)
+    # mid-size tables: the exact LP by row generation and the pair bound (HiGHS); beyond, the
+    # restricted LPs grow too slow (the hall) and the subgradient bound is used
+    use_lp = btable.A.nnz <= LP_MAX_NNZ and lp_available()
+    share = LP_SEARCH_SHARE if use_lp else SEARCH_SHARE
+    choice, value, st = solve_heuristic(table, share * left, seed=seed, init=milp_choice,
                                         min_overlap=mo)
-    bound_trivial, _ = dual_value(table, W / M)
+    bound_trivial, _ = dual_value(btable, W / M)     # clipped to btable's W / M
     bound = bound_trivial if milp_bound is None else min(bound_trivial, milp_bound)
     left = max(0.0, deadline - time.monotonic())
     if left > 0 and not _proven(table, value, bound):
-        b, _, bst = lagrangian_bound(table, BOUND_SHARE * left, lower=value)
-        bound = min(bound, b)
-        extra["bound_iterations"] = bst["iterations"]
+        if use_lp:
+            r = tight_bound(btable, time.monotonic() + LP_BOUND_SHARE * left, choice,
+                            stop_at=value)
+            bound = min(bound, r.bound)
+            st_b = {k: v for k, v in r.stats.items() if k != "pair_groups"}
+            extra.update(bound_method="lp+pairs" if "pair_rounds" in r.stats else "lp",
+                         lp_converged=r.lp_converged, pair_converged=r.pair_converged,
+                         lp_upper_bound=min(1.0, r.lp_bound / table.total_weight), **st_b)
+        else:
+            b, _, bst = lagrangian_bound(btable, BOUND_SHARE * left, lower=value)
+            bound = min(bound, b)
+            extra.update(bound_method="subgradient", bound_iterations=bst["iterations"])
     left = max(0.0, deadline - time.monotonic())
     if left > 0.05 and not _proven(table, value, bound):
         c2, v2, st2 = solve_heuristic(table, left, seed=seed + 1, init=choice, stop_at=bound,

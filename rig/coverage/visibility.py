@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from rig.coverage.angles import covered_rule, pair_counts, rays_meet_angle
 from rig.coverage.instance import CoverageInstance
 from rig.coverage.occlusion import inside_any, line_of_sight
 
@@ -145,6 +146,9 @@ class VisibilityTable:
     point_weights : (P,) weights; excluded : (P,) bool, inside an obstacle (not in the total).
     total_weight, total_count : of the points that count.
     min_cameras : M.
+    min_ray_angle_deg : the optional angle constraint (:mod:`rig.coverage.angles`), else None.
+    pairs : (E, 2) camera index pairs (a < b), with the angle only.
+    good : (J, E) CSR 0/1, the pair's rays at the class meet the angle; with the angle only.
     """
 
     names: list[str]
@@ -160,6 +164,9 @@ class VisibilityTable:
     total_weight: float
     total_count: int
     min_cameras: int
+    min_ray_angle_deg: float | None = None
+    pairs: np.ndarray | None = None
+    good: sp.csr_matrix | None = None
 
     @property
     def n_cameras(self) -> int:
@@ -177,12 +184,24 @@ class VisibilityTable:
         rows = self.offsets[:-1] + np.asarray(choice)
         return np.asarray(self.A[rows].sum(axis=0)).ravel()
 
+    def sees(self, choice: np.ndarray) -> np.ndarray:
+        """(N, J) bool: camera n at pose ``choice[n]`` sees the class."""
+        rows = self.A[self.offsets[:-1] + np.asarray(choice)]
+        return rows.toarray() > 0
+
+    def covered_mask(self, choice: np.ndarray) -> np.ndarray:
+        """(J,) bool: the class counts as covered (M-fold, and the angle when set)."""
+        cnt = self.counts_of(choice)
+        if self.good is None:
+            return cnt >= self.min_cameras
+        return covered_rule(cnt, pair_counts(self, self.sees(choice)), self.min_cameras)
+
     def value(self, choice: np.ndarray) -> float:
         """Covered weight of a choice (one local pose index per camera)."""
-        return float(self.weights[self.counts_of(choice) >= self.min_cameras].sum())
+        return float(self.weights[self.covered_mask(choice)].sum())
 
     def covered_count(self, choice: np.ndarray) -> int:
-        return int(self.counts[self.counts_of(choice) >= self.min_cameras].sum())
+        return int(self.counts[self.covered_mask(choice)].sum())
 
 
 def _poses(pan_deg: np.ndarray, tilt_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -242,6 +261,11 @@ def build_table(instance: CoverageInstance,
     seen = np.zeros(kp.shape[0], dtype=bool)
     for r in rows:
         seen[r] = True
+    angle = getattr(instance, "min_ray_angle_deg", None)
+    good_pts: list[np.ndarray] = []
+    pairs = None
+    if angle is not None:
+        pairs, good_pts = _good_pairs(instance, names, kp, rows, offsets, angle, rng, h1, h2)
     point_cls_keep, reps = _classes(h1, h2, seen)
     # Keep one entry per class in each row (all members of a class share their rows).
     is_rep = np.zeros(kp.shape[0], dtype=bool)
@@ -259,11 +283,50 @@ def build_table(instance: CoverageInstance,
     counts = np.bincount(point_cls_keep[mask], minlength=J).astype(np.int64)
     point_class = np.full(P, -1, dtype=np.int64)
     point_class[keep] = point_cls_keep
+    good = None
+    if pairs is not None:
+        # every member of a class has the same good pairs (they are in its signature)
+        gi = [point_cls_keep[g[is_rep[g]]] for g in good_pts]
+        ge = [np.full(c.size, e, np.int64) for e, c in enumerate(gi)]
+        gi_all = np.concatenate(gi) if gi else np.zeros(0, np.int64)
+        ge_all = np.concatenate(ge) if ge else np.zeros(0, np.int64)
+        good = sp.csr_matrix((np.ones(gi_all.size), (gi_all, ge_all)),
+                             shape=(J, pairs.shape[0]))
     return VisibilityTable(
         names=names, pan_deg=pan_deg, tilt_deg=tilt_deg, offsets=offsets, A=A,
         weights=weights, counts=counts, point_class=point_class, point_weights=w,
         excluded=excluded, total_weight=float(wk.sum()), total_count=int(keep.size),
-        min_cameras=int(instance.min_cameras))
+        min_cameras=int(instance.min_cameras),
+        min_ray_angle_deg=None if angle is None else float(angle), pairs=pairs, good=good)
+
+
+def _good_pairs(instance: CoverageInstance, names: list[str], kp: np.ndarray,
+                rows: list[np.ndarray], offsets: np.ndarray, angle_deg: float,
+                rng: np.random.Generator, h1: np.ndarray, h2: np.ndarray,
+                ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(E, 2) camera pairs and, per pair, the points both can see whose rays meet the angle.
+
+    Each good (pair, point) adds the pair's random words to the point's signature (in place),
+    so that points with the same poses but different good pairs fall into different classes.
+    """
+    N = len(names)
+    can_see = np.zeros((N, kp.shape[0]), dtype=bool)
+    for n in range(N):
+        for r in rows[offsets[n]:offsets[n + 1]]:
+            can_see[n, r] = True
+    pairs = np.array([(a, b) for a in range(N) for b in range(a + 1, N)],
+                     dtype=np.int64).reshape(-1, 2)
+    good_pts = []
+    for a, b in pairs:
+        cand = np.flatnonzero(can_see[a] & can_see[b])
+        X = kp[cand]
+        ok = rays_meet_angle(X - instance.cameras[names[a]].position,
+                             X - instance.cameras[names[b]].position, angle_deg)
+        idx = cand[ok]
+        h1[idx] += rng.integers(0, 2 ** 63, dtype=np.uint64) * np.uint64(2) + np.uint64(1)
+        h2[idx] += rng.integers(0, 2 ** 63, dtype=np.uint64) * np.uint64(2) + np.uint64(1)
+        good_pts.append(idx)
+    return pairs, good_pts
 
 
 def _classes(h1: np.ndarray, h2: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
