@@ -62,6 +62,8 @@ class CoverageConfig:
     pan_samples: int = 9
     tilt_samples: int = 9
     weights: tuple[tuple[np.ndarray, np.ndarray, float], ...] = ()  # (min, max, weight) boxes
+    min_overlap: int = 0                 # pairs of views that must share points (vision graph)
+    min_ray_angle_deg: float | None = None  # M >= 2: two rays at least this far apart
 
 
 @dataclass(frozen=True)
@@ -206,7 +208,7 @@ def _box(d: Mapping, at: Where) -> tuple[np.ndarray, np.ndarray]:
 
 def _coverage(c: Mapping, at: Where) -> CoverageConfig:
     _known(c, {"grid_spacing", "min_cameras", "sampling_px_per_cm2", "range", "pan_samples",
-               "tilt_samples", "weights"}, at)
+               "tilt_samples", "weights", "min_overlap", "min_ray_angle_deg"}, at)
     weights = []
     for i, w in enumerate(sequence(c.get("weights", []), at / "weights")):
         wi = mapping(w, at / "weights" / i)
@@ -215,14 +217,26 @@ def _coverage(c: Mapping, at: Where) -> CoverageConfig:
                                        positive=True)))
     opt = {k: number(c[k], at / k, positive=True)
            for k in ("sampling_px_per_cm2", "range") if k in c}
+    M = integer(c.get("min_cameras", 1), at / "min_cameras", min=1)
+    angle = None
+    if c.get("min_ray_angle_deg") is not None:
+        angle = number(c["min_ray_angle_deg"], at / "min_ray_angle_deg")
+        if not 0.0 < angle < 90.0:
+            raise (at / "min_ray_angle_deg").expected(
+                "an angle between 0 and 90 degrees (both excluded)", angle)
+        if M < 2:
+            raise (at / "min_ray_angle_deg").error(
+                f"a minimum angle between two rays needs min_cameras >= 2, got {M}")
     return CoverageConfig(
         grid_spacing=number(c.get("grid_spacing", 0.25), at / "grid_spacing", positive=True),
-        min_cameras=integer(c.get("min_cameras", 1), at / "min_cameras", min=1),
+        min_cameras=M,
         sampling_px_per_cm2=opt.get("sampling_px_per_cm2"),
         range=opt.get("range"),
         pan_samples=integer(c.get("pan_samples", 9), at / "pan_samples", min=1),
         tilt_samples=integer(c.get("tilt_samples", 9), at / "tilt_samples", min=1),
         weights=tuple(weights),
+        min_overlap=integer(c.get("min_overlap", 0), at / "min_overlap", min=0),
+        min_ray_angle_deg=angle,
     )
 
 

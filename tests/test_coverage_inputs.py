@@ -148,3 +148,16 @@ def test_connected_vision_graph_constraint():
     ev = evaluate_plan(inst, plan)
     assert plan["coverage"] == ev["coverage"] and plan["upper_bound"] >= plan["coverage"]
     assert plan["coverage"] <= plan_free["upper_bound"]
+
+
+def test_rig_config_carries_the_ray_angle_and_the_overlap(tmp_path):
+    intr, ext = _calib()
+    cfg = _cfg(tmp_path, "sampling_px_per_cm2 = 1.0\nmin_cameras = 2\nmin_ray_angle_deg = 25\n"
+                         "min_overlap = 3")
+    inst = instance_from_config(cfg, intr, ext)
+    assert inst.min_ray_angle_deg == 25.0 and inst.min_cameras == 2 and inst.min_overlap == 3
+    assert instance_from_config(_cfg(tmp_path), intr, ext).min_ray_angle_deg is None
+    with pytest.raises(ConfigError, match=r"coverage.*min_ray_angle_deg.*min_cameras >= 2"):
+        _cfg(tmp_path, "sampling_px_per_cm2 = 1.0\nmin_ray_angle_deg = 25")
+    with pytest.raises(ConfigError, match=r"min_ray_angle_deg.*between 0 and 90"):
+        _cfg(tmp_path, "sampling_px_per_cm2 = 1.0\nmin_cameras = 2\nmin_ray_angle_deg = 95")

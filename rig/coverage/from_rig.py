@@ -156,7 +156,8 @@ def instance_from_config(cfg: RigConfig, intrinsics: dict[str, Intrinsics],
             inside = np.all((points >= lo) & (points <= hi), axis=1)
             weights[inside] = np.maximum(weights[inside], wgt)
     return CoverageInstance(room.min, room.max, cov.grid_spacing, cov.min_cameras, cams,
-                            points=points, weights=weights, obstacles=list(room.obstacles))
+                            points=points, weights=weights, obstacles=list(room.obstacles),
+                            min_overlap=cov.min_overlap, min_ray_angle_deg=cov.min_ray_angle_deg)
 
 
 def instance_from_rig(config: str | Path, intrinsics: str | Path | None = None,
