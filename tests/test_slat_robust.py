@@ -15,7 +15,7 @@ from track.kf import JointKF
 from track.kf_mixture import MixtureKF
 from track.observation import models_from_scenario
 from track.rop import reanchor, to_absolute_gaussian
-from track.slat import run_kf
+from track.slat import _result, run_kf
 
 
 def _random_state(seed: int, phi_std: float):
@@ -131,3 +131,60 @@ def test_young_camera_mixture_poses_the_tower(seed):
     poses = {sc.camera_names[c]: p for c, p in run.poses().items()}
     e = errors(poses, sc.camera_names[run.gauge], truth)
     assert e["rms_m"] < 0.06 and e["inside95"] >= 0.8
+
+
+def _with_rows(sc, rows):
+    """``sc`` with extra (t, cam, u, v) rows merged in time order (stable: ties keep sc's first)."""
+    t = np.r_[sc.t, [r[0] for r in rows]]
+    cam = np.r_[sc.cam, [r[1] for r in rows]]
+    uv = np.vstack([sc.uv, [[r[2], r[3]] for r in rows]])
+    order = np.argsort(t, kind="stable")
+    return dataclasses.replace(sc, t=t[order], cam=cam[order], uv=uv[order]), order
+
+
+def _victim(sc):
+    """A non-gauge camera with a long track that starts well after the walk does."""
+    for c in np.unique(sc.cam):
+        ts = sc.t[sc.cam == c]
+        if c != sc.cam[0] and ts.size > 30 and ts[0] > 40:
+            return int(c), ts
+    raise AssertionError("no suitable camera in the scenario")
+
+
+def test_an_isolated_false_start_is_not_trusted():
+    """A blob 20 steps before camera 5's real track anchors it on a ring about a wrong object
+    position, which the real track then fits in a wrong pose (1.5 m off when the start is
+    trusted); the start is dropped because no row follows it closely."""
+    sc, truth = small_tower()
+    c = 5
+    ts = sc.t[sc.cam == c]
+    bad, order = _with_rows(sc, [(ts[0] - 20, c, 100.0, 400.0)])
+    false_row = np.flatnonzero(order == sc.t.size)[0]
+    models = models_from_scenario(bad)
+    name = sc.camera_names[c]
+    err = {}
+    for confirm in (5, 10 ** 6):                   # the default, and the rule switched off
+        kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std)
+        run = run_filter(bad.t, bad.cam, bad.uv, models, kf, sc.pixel_noise_std,
+                         confirm_steps=confirm)
+        res = _result("kf", bad, run)
+        err[confirm] = errors(res.poses, res.gauge, truth)["per_camera"][name]["err_m"]
+        if confirm == 5:
+            assert not run.accepted[false_row] and c in run.reinitialised
+    assert err[5] < 0.05 and err[10 ** 6] > 0.5, err
+
+
+def test_scattered_false_detections_do_not_reset_a_posed_camera():
+    """Four false rows far apart after the camera's track (each would be gated out): not a
+    run of rejections, so the camera keeps its pose instead of restarting from the last."""
+    sc, truth = small_tower()
+    c, ts = _victim(sc)
+    end = int(sc.t.max())
+    gaps = np.linspace(ts[-1] + 10, end, 4).astype(int)
+    assert np.all(np.diff(gaps) > 5) and gaps[0] > ts[-1]
+    bad, _ = _with_rows(sc, [(g, c, 50.0 + 100 * k, 420.0) for k, g in enumerate(gaps)])
+    res = run_kf(bad)
+    assert c not in res.run.reinitialised
+    e = errors(res.poses, res.gauge, truth)
+    name = sc.camera_names[c]
+    assert e["per_camera"][name]["err_m"] < 0.05, e["per_camera"][name]

@@ -8,10 +8,16 @@ go through hybrid conditional linearisation and the chi-square gate.
 
 False first detections cannot be gated (nothing predicts them), so a camera whose first two
 observations after its initialisation are both rejected is re-initialised from the newest one:
-a genuine track agrees with itself, a false start does not. Likewise a camera whose last
-``reset_after`` observations were all rejected has locked onto a wrong mode (a single Gaussian
-cannot hold the two-fold ambiguity of a camera that sees the object far away, end-on) and is
-re-initialised from the newest observation.
+a genuine track agrees with itself, a false start does not. A start that no observation of
+the same camera follows within ``confirm_steps`` steps is not trusted either: a genuine track
+gives rows in consecutive steps, while an isolated false detection would otherwise anchor the
+camera on a ring about a wrong object position that a much later track can fit in a wrong
+pose (the mixed room, seed 1: 5.4 m); the camera starts again from its next row. Likewise a
+camera whose last ``reset_after`` observations were all rejected has locked onto a wrong mode
+(a single Gaussian cannot hold the two-fold ambiguity of a camera that sees the object far
+away, end-on) and is re-initialised from the newest observation; the rejections must come
+close together (each within ``confirm_steps`` of the last), or a few isolated false detections
+scattered over a long walk would throw a good pose away for a false one.
 
 The gauge camera gets the same two tests, with other answers: a false first detection of the
 gauge places the object again from its next observation; a gauge whose observations keep
@@ -82,7 +88,7 @@ class FilterRun:
 def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[CameraModel],
                backend: Backend, pixel_std: float, steps: int | None = None,
                gate_prob: float = 0.999, reset_after: int = 4, inflation: float = 4.0,
-               max_inflations: int = 4,
+               max_inflations: int = 4, confirm_steps: int = 5,
                progress: Callable[[int, int], None] | None = None) -> FilterRun:
     """Run the online filter over observation rows (t (N,), cam (N,), uv (N, 2)), sorted by t."""
     N = t.size
@@ -96,6 +102,8 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     bad_since_init = np.zeros(C, int)
     bad_run = np.zeros(C, int)
     rows_since_init: list[list[int]] = [[] for _ in range(C)]
+    init_step = np.zeros(C, int)
+    last_bad_step = np.full(C, -10 ** 9)
     traj = np.full((T, 4), np.nan)
     times = np.zeros(T)
     reinit: list[int] = []
@@ -154,6 +162,12 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     gauge_bad = 0
             elif not initialised[c]:
                 firsts.append(r)
+            elif good_since_init[c] == 0 and step - init_step[c] > confirm_steps:
+                accepted[rows_since_init[c]] = False      # an unconfirmed start (see above)
+                backend.reset_camera(c)
+                initialised[c] = False
+                reinit.append(c)
+                firsts.append(r)
             else:
                 ok = backend.update(c, o, gate_d2)
                 accepted[r] = ok
@@ -163,7 +177,12 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     bad_run[c] = 0
                 else:
                     bad_since_init[c] += 1
+                    # rejections count as a run only while they come close together: isolated
+                    # false detections scattered over the walk are no sign of a wrong mode
+                    if step - last_bad_step[c] > confirm_steps:
+                        bad_run[c] = 0
                     bad_run[c] += 1
+                    last_bad_step[c] = step
                     if ((good_since_init[c] == 0 and bad_since_init[c] >= 2)
                             or bad_run[c] >= reset_after):
                         if good_since_init[c] == 0:
@@ -186,6 +205,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
             initialised[c] = accepted[r] = True
             good_since_init[c] = bad_since_init[c] = bad_run[c] = 0
             rows_since_init[c] = [r]
+            init_step[c] = step
         traj[step] = backend.object_mean()
         times[step] = time.perf_counter() - tic
         if progress is not None:

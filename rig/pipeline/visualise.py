@@ -91,7 +91,7 @@ def _coverage(viz: Viz, cfg: RigConfig, intr: dict, root: Path) -> None:
             ("before", {n: (0.0, 0.0) for n in inst.cameras}),
             ("after", {n: (p["pan_deg"], p["tilt_deg"]) for n, p in plan["poses"].items()}))):
         viz.step("stage", 2 + k)
-        seen = evaluate(inst, poses)["seen_by"] >= inst.min_cameras
+        seen = evaluate(inst, poses)["covered_points"]
         viz.points("world/coverage", X[seen], colors=np.array(_GREEN if k else _BLUE),
                    radius_m=0.03)
         viz.text("coverage/summary", f"coverage {label}: {seen.mean():.1%} of the grid")
