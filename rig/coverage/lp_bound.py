@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from rig.coverage.bound import _live, dual_value, lagrangian_bound
+from rig.coverage.bound import _live, dual_value
 from rig.coverage.visibility import VisibilityTable
 
 __all__ = ["FREE", "LINEAR", "ROW", "BoundResult", "RowGenLP", "available", "lp_relaxation",
@@ -244,9 +244,12 @@ def tight_bound(table: VisibilityTable, deadline: float, choice: np.ndarray | No
     if res.bound <= stop_at or time.monotonic() >= deadline:
         return res
     if not conv:
-        b, _, st = lagrangian_bound(table, deadline - time.monotonic(), lower=stop_at)
+        # row generation ran out of time: the smoothed dual (rig.coverage.smooth_bound)
+        from rig.coverage.smooth_bound import smooth_bound
+
+        b, _, st = smooth_bound(table, deadline - time.monotonic(), lower=stop_at)
         res.bound = min(res.bound, b)
-        res.stats["bound_iterations"] = st["iterations"]
+        res.stats["bound_evaluations"] = st["evaluations"]
         return res
     if not with_pairs:
         return res

@@ -6,10 +6,13 @@ Strategy (measured in docs/benchmarks/coverage.md):
 2. Small instances (the table has few nonzeros): the compact MILP with HiGHS, proven optimal.
 3. Otherwise, or when the MILP runs out of time: greedy + local search + perturbation restarts
    for a third of the remaining time, then the upper bound for most of the rest, then the
-   search again with whatever time is left. The bound: up to LP_MAX_NNZ table nonzeros the LP
-   relaxation by row generation and then the tighter pair relaxation (:mod:`rig.coverage.
-   lp_bound`, HiGHS; it stops when converged, the search then gets the rest); beyond, the
-   Lagrangian bound by projected subgradient (:mod:`rig.coverage.bound`).
+   search again with whatever time is left. The bound: with M = 1 and up to LP_MAX_NNZ table
+   nonzeros the LP relaxation by row generation and then the tighter pair relaxation
+   (:mod:`rig.coverage.lp_bound`, HiGHS; it stops when converged, the search then gets the
+   rest); beyond, or with M >= 2 (no pair stage; the restricted LPs of M = 2 are slow), the
+   Lagrangian dual minimised smoothly (:mod:`rig.coverage.smooth_bound`, L-BFGS-B; it reaches
+   the LP value to about 1e-4 and stops; measured in docs/benchmarks/coverage_bound.md).
+   Without highspy the smoothed bound is used everywhere.
 
 ``optimal`` is true only when proven (HiGHS at zero gap, or a bound the found coverage reaches);
 ``upper_bound`` is a proven bound on the coverage any poses from the candidate samples can reach.
@@ -24,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from rig.coverage.angles import bound_table
-from rig.coverage.bound import dual_value, lagrangian_bound
+from rig.coverage.bound import dual_value
 from rig.coverage.constraints import VisionGraph
 from rig.coverage.evaluate import evaluate
 from rig.coverage.heuristic import solve_heuristic
@@ -32,14 +35,16 @@ from rig.coverage.instance import CoverageInstance
 from rig.coverage.lp_bound import available as lp_available
 from rig.coverage.lp_bound import tight_bound
 from rig.coverage.milp import solve_milp
+from rig.coverage.smooth_bound import smooth_bound
 from rig.coverage.visibility import VisibilityTable, build_table
 
 __all__ = ["MILP_MAX_NNZ", "plan_from_choice", "solve"]
 
 MILP_MAX_NNZ = 200_000      # HiGHS proves these in seconds; beyond, the heuristic wins
-# The search reaches its plateau early; the subgradient bound converges slowly, so it gets more.
+# The smoothed dual bound: it stops when its last smoothing stage converges (hall: 13-14 s at
+# load 4), so it may have most of the time after the first search; the search gets the rest.
 SEARCH_SHARE = 0.35         # of the time left after the table
-BOUND_SHARE = 0.7           # of the time left after the first search
+BOUND_SHARE = 0.8           # of the time left after the first search
 # With the LP and pair bounds (tables up to LP_MAX_NNZ nonzeros): the bound stops when it has
 # converged, so it may have most of the time; the search gets whatever it leaves.
 LP_MAX_NNZ = 4_000_000
@@ -123,9 +128,10 @@ def solve(instance: CoverageInstance, time_limit_s: float = 60.0, seed: int = 0,
     left = max(0.0, deadline - time.monotonic())
     mo = instance.min_overlap
     btable = bound_table(table)     # with a ray angle: a relaxation without it (angles.py)
-    # mid-size tables: the exact LP by row generation and the pair bound (HiGHS); beyond, the
-    # restricted LPs grow too slow (the hall) and the subgradient bound is used
-    use_lp = btable.A.nnz <= LP_MAX_NNZ and lp_available()
+    # mid-size M = 1 tables: the exact LP by row generation and the pair bound (HiGHS); beyond,
+    # the restricted LPs grow too slow (the hall), and with M >= 2 there is no pair stage and the
+    # smoothed dual reaches the LP value sooner (office M = 2: 1.8 s against 23 s)
+    use_lp = btable.A.nnz <= LP_MAX_NNZ and M == 1 and lp_available()
     share = LP_SEARCH_SHARE if use_lp else SEARCH_SHARE
     choice, value, st = solve_heuristic(table, share * left, seed=seed, init=milp_choice,
                                         min_overlap=mo)
@@ -142,9 +148,13 @@ def solve(instance: CoverageInstance, time_limit_s: float = 60.0, seed: int = 0,
                          lp_converged=r.lp_converged, pair_converged=r.pair_converged,
                          lp_upper_bound=min(1.0, r.lp_bound / table.total_weight), **st_b)
         else:
-            b, _, bst = lagrangian_bound(btable, BOUND_SHARE * left, lower=value)
+            b, _, bst = smooth_bound(btable, BOUND_SHARE * left, lower=value)
             bound = min(bound, b)
-            extra.update(bound_method="subgradient", bound_iterations=bst["iterations"])
+            # lp_lower: a fractional choice's coverage, so the LP value (of the table the bound
+            # uses) lies between the two; far above the coverage found, the gap is the LP's own
+            extra.update(bound_method="smoothed", bound_evaluations=bst["evaluations"],
+                         bound_stages=bst["stages"], seconds_bound=round(bst["seconds"], 3),
+                         lp_lower_bound=bst["lp_lower"] / table.total_weight)
     left = max(0.0, deadline - time.monotonic())
     if left > 0.05 and not _proven(table, value, bound):
         c2, v2, st2 = solve_heuristic(table, left, seed=seed + 1, init=choice, stop_at=bound,
