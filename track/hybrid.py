@@ -98,14 +98,15 @@ def _gaussian_condition(mean, cov, obs, y, S, P) -> LocalUpdate:
     return LocalUpdate(True, new_mean, 0.5 * (new_cov + new_cov.T), d2, log_ev)
 
 
-def phi_grid(phi_mean: float, phi_std: float, step_rad: float, lo: int = 9, hi: int = 361
-             ) -> tuple[np.ndarray, float]:
+def phi_grid(phi_mean: float, phi_std: float, step_rad: float, lo: int = 9, hi: int = 361,
+             span_sd: float = 3.0) -> tuple[np.ndarray, float]:
     """Integration points for the angle (footnote 4) and their spacing.
 
-    Evenly spaced bin centres on [mean - a, mean + a], a = min(3 sigma, pi); centres rather
-    than end points so that the full turn (a = pi) does not count -pi and pi twice.
+    Evenly spaced bin centres on [mean - a, mean + a], a = min(span_sd sigma, pi); centres
+    rather than end points so that the full turn (a = pi) does not count -pi and pi twice.
+    The paper's span is 3 sigma; that drops the prior's tails, see :func:`hybrid_update`.
     """
-    a = min(3.0 * phi_std, np.pi)
+    a = min(span_sd * phi_std, np.pi)
     n = int(np.clip(np.ceil(2 * a / step_rad), lo, hi))
     d = 2 * a / n
     return phi_mean - a + (np.arange(n) + 0.5) * d, d
@@ -113,7 +114,8 @@ def phi_grid(phi_mean: float, phi_std: float, step_rad: float, lo: int = 9, hi: 
 
 def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndarray, h: Obs,
                   phi_index: int, step_rad: float = 0.02, refine_ess: float = 6.0,
-                  kappa: float = 1.0, arcs: tuple = (), rotate_cov: bool = False) -> LocalUpdate:
+                  kappa: float = 1.0, arcs: tuple = (), span_sd: float = 3.0,
+                  bin_var: bool = True) -> LocalUpdate:
     """Hybrid conditional linearisation (eq. 9) of the observation; angle at ``phi_index``.
 
     ``arcs``: pairs (i, j) of local indices of 2-vectors x_i - x_j (j None: x_i alone) that turn
@@ -122,11 +124,18 @@ def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndar
     single Gaussian only holds the tangent, and precise pixels would otherwise read the gap
     between tangent and arc as evidence on phi, so the filter would grow over-confident in
     both phi and the object's heading as a track lengthens.
+
+    ``span_sd``: the grid covers mean +- span_sd sigma of the prior's phi (the paper: 3). Bin
+    centres on +-3 sigma drop the Gaussian's tails, so each update multiplies var(phi) by
+    ~0.973 even when the pixel carries no information on phi; along a chain of cameras that
+    compounds into a yaw far surer than the data allow. 5 keeps var(phi) to 1e-5.
+    ``bin_var``: add spacing^2 / 12 to var(phi) (a floor for posteriors narrower than a
+    bin); with the wide span the grid moments are already exact and it only inflates.
     """
     var_phi = float(cov[phi_index, phi_index])
     sd = np.sqrt(max(var_phi, 1e-18))
-    phis, d = phi_grid(mean[phi_index], sd, step_rad)
-    res = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, d, kappa, arcs, rotate_cov)
+    phis, d = phi_grid(mean[phi_index], sd, step_rad, span_sd=span_sd)
+    res = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, d, kappa, arcs, bin_var)
     if res is None:
         return LocalUpdate(False, None, None, np.inf)
     out, ess, d2 = res
@@ -135,11 +144,11 @@ def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndar
         # The evidence picked out a few grid points: integrate again on a grid laid over the
         # posterior (same integrand: prior density of phi_j times component evidence).
         post_sd = np.sqrt(max(out.cov[phi_index, phi_index], (d / 4) ** 2))
-        a = min(4 * post_sd, np.pi)
+        a = min(max(4.0, span_sd) * post_sd, np.pi)
         n = 41
         phis = out.mean[phi_index] - a + (np.arange(n) + 0.5) * (2 * a / n)
         res2 = _hybrid_pass(mean, cov, obs, R, h, phi_index, phis, 2 * a / n, kappa, arcs,
-                            rotate_cov)
+                            bin_var)
         if res2 is not None:
             out = res2[0]
     out.d2 = d2
@@ -147,14 +156,12 @@ def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndar
     return out
 
 
-def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=(), rotate_cov=False):
+def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=(), bin_var=True):
     n = mean.size
     r_idx = np.array([i for i in range(n) if i != p])
     var_phi = max(float(cov[p, p]), 1e-18)
     g = cov[r_idx, p] / var_phi                                  # regression on phi
     mu_r = mean[r_idx][None] + np.outer(phis - mean[p], g)       # (J, n-1) = E[r | phi_j]
-    J = phis.size
-    T = np.broadcast_to(np.eye(n - 1), (J, n - 1, n - 1)).copy() if rotate_cov else None
     for i, j in arcs:
         # Arc-corrected conditional mean: a 2-vector tied to the camera's frame (the object's
         # offset from the anchor m, or its velocity) turns with phi; the Gaussian's linear
@@ -170,22 +177,12 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=(), rotate_
         corr = alpha * (np.outer(np.cos(dl) - 1, rbar) + np.outer(np.sin(dl) - dl, tan))
         ri = [k - (k > p) for k in (i, i + 1)]
         mu_r[:, ri] += corr
-        if rotate_cov:
-            # the spread of the vector about its conditional mean turns with it too:
-            # x_i' = R (x_i - x_j) + x_j, a linear map T_j of the conditional offsets
-            c, s = np.cos(alpha * dl), np.sin(alpha * dl)
-            Rj = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], axis=1)  # (J,2,2)
-            T[:, ri[0]:ri[0] + 2, ri[0]:ri[0] + 2] = Rj
-            if j is not None:
-                rj = j - (j > p)
-                T[:, ri[0]:ri[0] + 2, rj:rj + 2] = np.eye(2) - Rj
     S_c = cov[np.ix_(r_idx, r_idx)] - np.outer(g, cov[p, r_idx])  # Var[r | phi], all j
+    J = phis.size
     Z, w = sigma_points(np.zeros(n - 1), S_c, kappa)             # offsets (m, n-1)
     m = Z.shape[0]
-    Zj = np.broadcast_to(Z, (J, m, n - 1)) if T is None else np.einsum("jab,mb->jma", T, Z)
-    S_cj = S_c[None] if T is None else T @ S_c @ np.swapaxes(T, 1, 2)
     pts = np.empty((J, m, n))
-    pts[:, :, r_idx] = mu_r[:, None, :] + Zj
+    pts[:, :, r_idx] = mu_r[:, None, :] + Z[None]
     pts[:, :, p] = phis[:, None]
     Y, valid = h(pts)                                            # (J, m, 2), (J, m)
     comp_ok = valid.all(axis=1) & np.isfinite(Y).all(axis=(1, 2))
@@ -204,13 +201,13 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=(), rotate_
         return None
     S[~comp_ok] = R                       # weight 0 below; any invertible matrix will do
     det = np.where(comp_ok, det, float(np.linalg.det(R)))
-    P = np.einsum("m,jmi,jmk->jik", w, Zj, dY)                   # (J, n-1, 2)
+    P = np.einsum("m,mi,jmk->jik", w, Z, dY)                     # (J, n-1, 2)
     Si = np.stack([np.stack([S[:, 1, 1], -S[:, 0, 1]], -1),
                    np.stack([-S[:, 1, 0], S[:, 0, 0]], -1)], axis=1) / det[:, None, None]
     r = obs - y                                                  # (J, 2)
     K = P @ Si                                                   # (J, n-1, 2)
     mu_post = mu_r + np.einsum("jik,jk->ji", K, r)               # mu_j + K_j (o - y_j)
-    cov_post = S_cj - K @ S @ np.swapaxes(K, 1, 2)               # S_c - K_j S_j K_j'
+    cov_post = S_c[None] - K @ S @ np.swapaxes(K, 1, 2)          # S_c - K_j S_j K_j'
     d2 = np.einsum("jk,jkl,jl->j", r, Si, r)
     _, logdet = np.linalg.slogdet(S)
     full_turn = spacing * J >= 2 * np.pi - 1e-9
@@ -241,7 +238,7 @@ def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=(), rotate_
     dm = full_mean - new_mean
     new_cov = np.zeros((n, n))
     new_cov[np.ix_(r_idx, r_idx)] = np.einsum("j,jab->ab", wj, cov_post)
-    new_cov[p, p] = spacing ** 2 / 12
+    new_cov[p, p] = spacing ** 2 / 12 if bin_var else 0.0
     new_cov += np.einsum("j,ja,jb->ab", wj, dm, dm)
     ess = 1.0 / float(np.sum(wj ** 2))
     return (LocalUpdate(True, new_mean, 0.5 * (new_cov + new_cov.T), 0.0, log_ev), ess,

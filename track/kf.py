@@ -97,7 +97,8 @@ def init_absolute_block(mean: np.ndarray, cov: np.ndarray, cam: np.ndarray, uv_m
 
 
 def local_update(kind: str, model: CameraModel, mean: np.ndarray, cov: np.ndarray,
-                 obs: np.ndarray, R: np.ndarray, phi_step_rad: float = 0.02) -> LocalUpdate:
+                 obs: np.ndarray, R: np.ndarray, phi_step_rad: float = 0.02,
+                 **hybrid_options) -> LocalUpdate:
     """Condition local p(M, C_i) on one pixel. Local layout: (M_x, M_y, camera block), or for
     ``hybrid`` (M_x, M_y, M_vx, M_vy, ROP block): the velocity rides along so that it can
     follow the arc of the camera angle (see hybrid_update)."""
@@ -105,7 +106,7 @@ def local_update(kind: str, model: CameraModel, mean: np.ndarray, cov: np.ndarra
         def hv(p):
             return model.project(p[..., :2], rop_to_absolute(p[..., 4:9]))
         return hybrid_update(mean, cov, obs, R, hv, phi_index=8, step_rad=phi_step_rad,
-                             arcs=((0, 4), (2, None)))
+                             arcs=((0, 4), (2, None)), **hybrid_options)
     if kind == "rop-ukf":
         def h(p):
             return model.project(p[..., :2], rop_to_absolute(p[..., 2:7]))
@@ -124,11 +125,15 @@ class JointKF:
     """The centralised filter: one Gaussian over M and every camera (O(n^2) per observation).
 
     Used through :func:`track.engine.run_filter`; the methods are the engine's backend API.
+    ``hybrid_options``: keyword options of :func:`track.hybrid.hybrid_update` (e.g. the phi
+    grid's ``span_sd``); ``reanchor_max_phi_std_rad``: the yaw std above which
+    :func:`track.rop.reanchor` leaves a block alone.
     """
 
     def __init__(self, models: list[CameraModel], pixel_std: float, velocity_std: float,
                  linearisation: str = "hybrid", initial_speed_std: float = 0.5,
-                 phi_step_rad: float = 0.02, reanchor_rop: bool = True):
+                 phi_step_rad: float = 0.02, reanchor_rop: bool = True,
+                 hybrid_options: dict | None = None, reanchor_max_phi_std_rad: float = 0.35):
         if linearisation not in LINEARISATIONS:
             raise ValueError(f"linearisation must be one of {LINEARISATIONS}")
         self.models = models
@@ -142,6 +147,8 @@ class JointKF:
         self.Q = process_noise(velocity_std)
         self.phi_step_rad = phi_step_rad
         self.reanchor = reanchor_rop
+        self.hybrid_options = dict(hybrid_options or {}) if linearisation == "hybrid" else {}
+        self.reanchor_max_phi_std = reanchor_max_phi_std_rad
 
     def idx(self, cam: int) -> np.ndarray:
         s = OBJECT_DIM + self.block * cam
@@ -170,15 +177,15 @@ class JointKF:
     def update(self, cam: int, obs: np.ndarray, gate_d2: float) -> bool:
         head = OBJ_STATE if self.kind == "hybrid" else OBJ_POS
         a = np.concatenate([head, self.idx(cam)])
-        res = local_update(self.kind, self.models[cam], self.mean[a],
-                           self.cov[np.ix_(a, a)], obs, self.R, self.phi_step_rad)
+        res = local_update(self.kind, self.models[cam], self.mean[a], self.cov[np.ix_(a, a)],
+                           obs, self.R, self.phi_step_rad, **self.hybrid_options)
         if not res.ok or res.d2 > gate_d2:
             return False                       # chi-square gate: a false detection
         ang = np.array([len(a) - 1])
         conditional_update(self.mean, self.cov, a, res.mean, res.cov, angles=ang)
         self.mean[a[-1]] = wrap(self.mean[a[-1]])
         if self.kind == "hybrid" and self.reanchor:
-            reanchor(self.mean, self.cov, OBJ_POS, self.idx(cam))
+            reanchor(self.mean, self.cov, OBJ_POS, self.idx(cam), self.reanchor_max_phi_std)
         return True
 
     def init_camera(self, cam: int, uv_mean: np.ndarray, uv_cov: np.ndarray,
