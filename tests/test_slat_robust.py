@@ -188,3 +188,30 @@ def test_scattered_false_detections_do_not_reset_a_posed_camera():
     e = errors(res.poses, res.gauge, truth)
     name = sc.camera_names[c]
     assert e["per_camera"][name]["err_m"] < 0.05, e["per_camera"][name]
+
+
+def test_sigma_points_and_pseudo_inverse_survive_numpy_eigh_failing(monkeypatch):
+    """numpy's eigh can fail to converge on a well-conditioned matrix; both users of the
+    eigendecomposition then fall back to scipy's evr driver and give the same answer."""
+    from track.hybrid import sigma_points
+    from track.kf import psd_pinv
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(30, 7))
+    cov = X.T @ X / 30
+    cov[:, 6] = cov[6, :] = 0.0                    # semi-definite: a copied variable
+    mean = rng.normal(size=7)
+    ref_pts, ref_w = sigma_points(mean, cov)
+    ref_pinv = psd_pinv(cov)
+
+    def no_convergence(*a, **k):
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
+
+    monkeypatch.setattr(np.linalg, "eigh", no_convergence)
+    pts, w = sigma_points(mean, cov)
+    np.testing.assert_allclose(w, ref_w)
+    # the points may differ by the eigenvectors' signs; their moments may not
+    np.testing.assert_allclose(w @ pts, w @ ref_pts, atol=1e-12)
+    d = pts - w @ pts
+    np.testing.assert_allclose((w * d.T) @ d, cov, atol=1e-12)
+    np.testing.assert_allclose(psd_pinv(cov), ref_pinv, atol=1e-10)

@@ -139,33 +139,9 @@ def absorb(b: CliqueBelief, cams, mean: np.ndarray, cov: np.ndarray) -> None:
     In place."""
     i = b.sep_idx(cams)
     angles = np.array([OBJECT_DIM + ROP_DIM * k + 4 for k in range(len(cams))], int)
-    try:
-        conditional_update(b.mean, b.cov, i, mean, cov, angles=angles)
-    except np.linalg.LinAlgError:
-        # numpy's eigh (LAPACK syevd) can fail to converge on a well-conditioned separator
-        # (seen: 46 x 46, eigenvalues 3.5e-6 .. 1, 400-camera grid); nothing was changed yet
-        # (the pseudo-inverse comes first), so redo the same update with scipy's evr driver
-        _conditional_update_evr(b.mean, b.cov, i, mean, cov, angles)
+    # (the pseudo-inverse inside survives numpy's eigh failing: track.hybrid.eigh_sym)
+    conditional_update(b.mean, b.cov, i, mean, cov, angles=angles)
     b.mean[i[angles]] = wrap(b.mean[i[angles]])
-
-
-def _conditional_update_evr(mean, cov, a, mean_a, cov_a, angles) -> None:
-    """track.kf.conditional_update with the pseudo-inverse from scipy.linalg.eigh."""
-    from scipy.linalg import eigh
-
-    A = cov[np.ix_(a, a)]
-    lam, V = eigh(0.5 * (A + A.T), driver="evr")
-    keep = lam > 1e-12 * max(lam.max(), 1e-300)
-    B = cov[a, :]
-    L = B.T @ ((V[:, keep] / lam[keep]) @ V[:, keep].T)
-    delta = mean_a - mean[a]
-    delta[angles] = wrap(delta[angles])
-    mean += L @ delta
-    LB = L @ B
-    cov -= LB
-    cov -= LB.T
-    cov += L @ (cov_a + B[:, a]) @ L.T
-    cov[:] = 0.5 * (cov + cov.T)
 
 
 def condition(b: CliqueBelief, cam: int, model: CameraModel, obs: np.ndarray, R: np.ndarray,

@@ -42,9 +42,24 @@ class LocalUpdate:
     log_evidence: float = np.nan   # log p(obs) under the prior (nan where not computed)
 
 
+def eigh_sym(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (n,) and vectors (n, n) of the symmetric part of ``A``.
+
+    numpy's eigh (LAPACK syevd) can fail to converge on a well-conditioned matrix (seen: a
+    46 x 46 BK separator, eigenvalues 3.5e-6 .. 1, in a 400-camera grid); then scipy's evr
+    driver, which has not failed there."""
+    S = 0.5 * (A + A.T)
+    try:
+        return np.linalg.eigh(S)
+    except np.linalg.LinAlgError:
+        from scipy.linalg import eigh
+
+        return eigh(S, driver="evr")
+
+
 def _sqrt_psd(cov: np.ndarray) -> np.ndarray:
     """A square root L with L L' = cov, tolerant of semi-definite covariances (exact copies)."""
-    lam, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    lam, V = eigh_sym(cov)
     return V * np.sqrt(np.clip(lam, 0.0, None))
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from track.hybrid import LocalUpdate, ekf_update, hybrid_update, unscented_update
+from track.hybrid import LocalUpdate, eigh_sym, ekf_update, hybrid_update, unscented_update
 from track.motion import OBJECT_DIM, predict_gaussian, process_noise
 from track.observation import CameraModel
 from track.rop import (
@@ -40,7 +40,7 @@ ABS_DIM = 3
 def psd_pinv(A: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
     """Pseudo-inverse of a symmetric PSD matrix: exact copies (m = M at a first observation)
     make local covariances singular, and their null space must be ignored, not inverted."""
-    lam, V = np.linalg.eigh(0.5 * (A + A.T))
+    lam, V = eigh_sym(A)
     keep = lam > rtol * max(lam.max(), 1e-300)
     return (V[:, keep] / lam[keep]) @ V[:, keep].T
 
