@@ -236,3 +236,25 @@ def test_plan_and_apply_through_a_calibrated_head_model(tmp_path):
         assert moved >= 1
     finally:
         remove_bus("cov_kin")
+
+
+def test_plan_cli_sets_the_coverage_rule(tmp_path, capsys):
+    inst_path = tmp_path / "room.json"
+    write_instance(inst_path, furnished_room(12, seed=1, n_cameras=4, spacing=0.5))
+    rig = lambda *a: _rig_inproc(capsys, *a)  # noqa: E731
+    out = tmp_path / "plan.json"
+    proc = rig("plan", inst_path, "--out", out, "--time-limit", "2", "--min-cameras", "2",
+               "--min-ray-angle", "20")
+    assert proc.returncode == 0, proc.stderr
+    plan = read_json(out)
+    assert plan["min_cameras"] == 2 and plan["min_ray_angle_deg"] == 20.0
+    # the claimed coverage is the angle rule's, not plain 2-fold coverage's
+    inst = read_instance(inst_path)
+    inst.min_cameras, inst.min_ray_angle_deg = 2, 20.0
+    assert plan["covered"] == evaluate_plan(inst, plan)["covered"]
+    out2 = tmp_path / "p2.json"
+    assert_one_line_error(rig("plan", inst_path, "--out", out2, "--min-ray-angle", "20"),
+                          2, "--min-ray-angle needs M >= 2")
+    assert_one_line_error(rig("plan", inst_path, "--out", out2, "--min-cameras", "2",
+                              "--min-ray-angle", "95"), 2, "below 90")
+    assert not out2.exists()

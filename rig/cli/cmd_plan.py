@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from drivers.errors import UsageError
-from rig.cli.common import add_command, emit, positive_float
+from rig.cli.common import add_command, emit, positive_float, positive_int
 from rig.coverage.instance import read_instance, write_plan
 
 
@@ -18,6 +18,8 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                     "(proven optimal); large ones within a reported upper bound.",
         epilog="examples:\n  rig plan room.json --out plan.json --time-limit 30\n"
                "  rig plan --rig rig.toml --out plan.json --picture coverage.png\n"
+               "  rig plan room.json --out plan.json --min-cameras 2 --min-ray-angle 20"
+               "   # triangulation\n"
                "then: rig apply plan.json --rig rig.toml",
     )
     p.add_argument("instance", nargs="?", help="coverage instance JSON (design section 4)")
@@ -38,6 +40,12 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     p.add_argument("--out", required=True, help="plan JSON to write")
     p.add_argument("--time-limit", type=positive_float, default=60.0, metavar="S",
                    help="seconds the solver may use (default 60)")
+    p.add_argument("--min-cameras", type=positive_int, metavar="M",
+                   help="M-fold coverage: a point counts when M cameras see it (overrides the "
+                        "instance's or the rig config's min_cameras)")
+    p.add_argument("--min-ray-angle", type=positive_float, metavar="DEG",
+                   help="with M >= 2: two of the rays to a point at least DEG (< 90) apart, "
+                        "so it can be triangulated (overrides min_ray_angle_deg)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         instance = read_instance(args.instance)
     else:
         raise UsageError("give a coverage INSTANCE file or --rig CONFIG (see 'rig plan --help')")
+    instance = _with_rule(instance, args.min_cameras, args.min_ray_angle)
     bar = iter(progress(range(len(instance.cameras)), desc="visibility",
                         total=len(instance.cameras)))
 
@@ -78,3 +87,18 @@ def run(args: argparse.Namespace) -> int:
     emit(args, plan, f"coverage {plan['coverage']:.4f} ({plan['covered']}/{plan['total']} "
                      f"points), was {plan['initial_coverage']:.4f}; {bound}; wrote {args.out}")
     return 0
+
+
+def _with_rule(instance, min_cameras: int | None, angle_deg: float | None):
+    """The instance with the command line's coverage rule, checked as the instance file is."""
+    import dataclasses
+
+    M = instance.min_cameras if min_cameras is None else min_cameras
+    angle = instance.min_ray_angle_deg if angle_deg is None else angle_deg
+    if angle is not None:
+        if not angle < 90.0:
+            raise UsageError(f"--min-ray-angle: expected an angle below 90 degrees, got {angle:g}")
+        if M < 2:
+            raise UsageError(f"--min-ray-angle needs M >= 2 cameras per point (--min-cameras), "
+                             f"got M = {M}")
+    return dataclasses.replace(instance, min_cameras=M, min_ray_angle_deg=angle)
