@@ -180,11 +180,7 @@ def timing(sizes, out: Path, steps: int = 300):
 
     rows = []
     for n in sizes:
-        cols = max(n // 5, 2)
-        sc, _ = synth.grid(seed=1, rows=n // cols, cols=cols)
-        keep = sc.t < steps
-        sub = Scenario(sc.object_height, sc.pixel_noise_std, sc.velocity_noise_std, sc.cameras,
-                       sc.t[keep], sc.cam[keep], sc.uv[keep])
+        sc, sub = synth.timing_grid(n, steps)
         models = models_from_scenario(sub)
         tree = junction_tree_for(sc, 3, gauge=int(sub.cam[0]))
         kf = JointKF(models, sub.pixel_noise_std, sub.velocity_noise_std)

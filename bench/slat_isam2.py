@@ -34,7 +34,6 @@ from track import synth
 from track.batch import batch_map
 from track.gauge import errors
 from track.isam2 import Isam2Options, run_isam2
-from track.scenario import Scenario
 from track.slat import run_kf
 
 
@@ -134,11 +133,7 @@ def kernels(layouts, seed: int = 0) -> dict:
 def timing(sizes, out: Path, steps: int = 300) -> list:
     rows = []
     for n in sizes:
-        cols = max(n // 5, 2)
-        sc, _ = synth.grid(seed=1, rows=n // cols, cols=cols)
-        keep = sc.t < steps
-        sub = Scenario(sc.object_height, sc.pixel_noise_std, sc.velocity_noise_std, sc.cameras,
-                       sc.t[keep], sc.cam[keep], sc.uv[keep])
+        sc, sub = synth.timing_grid(n, steps)
         tic = time.perf_counter()
         res = run_isam2(sub)
         total = time.perf_counter() - tic

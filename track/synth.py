@@ -199,6 +199,17 @@ def grid(seed: int = 0, rows: int = 5, cols: int = 10, spacing_m: float = 2.0,
     return _observe("grid", cams, poses, traj, rng, pixel_noise_std=pixel_noise_std)
 
 
+def timing_grid(n_cameras: int, steps: int, seed: int = 1) -> tuple[Scenario, Scenario]:
+    """The time-per-step scene: an overhead grid of about ``n_cameras`` (5 rows), whole, and
+    cut to its first ``steps`` time steps (the part that is timed)."""
+    cols = max(n_cameras // 5, 2)
+    sc, _ = grid(seed=seed, rows=n_cameras // cols, cols=cols)
+    keep = sc.t < steps
+    sub = Scenario(sc.object_height, sc.pixel_noise_std, sc.velocity_noise_std, sc.cameras,
+                   sc.t[keep], sc.cam[keep], sc.uv[keep])
+    return sc, sub
+
+
 def _wander(rng, lo, hi, n_wp: int, margin: float = 1.0) -> np.ndarray:
     return rng.uniform(np.asarray(lo) + margin, np.asarray(hi) - margin, (n_wp, 2))
 
