@@ -145,3 +145,29 @@ def test_camera_seen_once_is_a_ring(tmp_path):
 
     plot_png(tmp_path / "ring.png", res)
     assert (tmp_path / "ring.png").stat().st_size > 1000
+
+
+def test_cli_bk_lags(tmp_path):
+    """``--lags`` reaches BK (0: the paper's BK) and is refused for the other methods."""
+    import dataclasses
+
+    sc, _ = small_tower()
+    keep = sc.t < 120
+    short = dataclasses.replace(sc, t=sc.t[keep], cam=sc.cam[keep], uv=sc.uv[keep])
+    scen = tmp_path / "scen"
+    write_scenario(scen, short)
+    docs = {}
+    for lags in ("0", "4"):
+        out = tmp_path / f"bk{lags}.json"
+        run_rig("slat", scen, "--out", out, "--method", "bk", "--lags", lags, "-q", check=True)
+        docs[lags] = json.loads(out.read_text())
+        assert docs[lags]["bk_lags"] == int(lags)
+        assert set(docs[lags]["cameras"]) == {sc.camera_names[c] for c in set(short.cam.tolist())}
+    # the lags change the estimate (they keep couplings the paper's roll-up drops)
+    a, b = (np.array([[c["x"], c["y"]] for c in d["cameras"].values()]) for d in docs.values())
+    assert np.abs(a - b).max() > 1e-6
+    for bad, what in ((("--method", "bk", "--lags", "-1"), ">= 0"),
+                      (("--lags", "2"), "--method bk only")):
+        p = run_rig("slat", scen, "--out", tmp_path / "x.json", *bad)
+        assert p.returncode == 2 and p.stderr.count("\n") == 1 and what in p.stderr, p.stderr
+    assert not (tmp_path / "x.json").exists()

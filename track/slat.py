@@ -112,11 +112,11 @@ def run_bk(sc: Scenario, clique_size: int = 3,
 
 
 def solve(sc: Scenario, method: str = "kf", clique_size: int = 3,
-          progress: Callable[[int, int], None] | None = None) -> SlatResult:
+          progress: Callable[[int, int], None] | None = None, lags: int = LAGS) -> SlatResult:
     if method == "kf":
         return run_kf(sc, progress=progress)
     if method == "bk":
-        return run_bk(sc, clique_size, progress=progress)
+        return run_bk(sc, clique_size, progress=progress, lags=lags)
     if method == "batch":
         from track.batch import batch_map
 

@@ -39,6 +39,10 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="estimator (default kf)")
     p.add_argument("--clique-size", type=positive_int, default=3, metavar="K",
                    help="cameras per BK clique (default 3)")
+    p.add_argument("--lags", type=_lags, default=None, metavar="L",
+                   help="with --method bk: past object positions kept in every clique "
+                        "(default 16; 0 is the paper's BK: faster, over-confident when many "
+                        "cameras see the marker at once)")
     p.add_argument("--plot", metavar="PNG", help="also draw the 95%% regions into this PNG")
     p.add_argument("--rerun", metavar="RRD", help="also write a rerun recording")
     p.add_argument("--stop-radius", type=positive_float, default=0.10, metavar="M",
@@ -50,6 +54,13 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="with --distributed: probability that a message is lost")
     p.add_argument("--epochs", type=positive_int, default=20, metavar="E",
                    help="with --distributed: message epochs per time step")
+
+
+def _lags(s: str) -> int:
+    v = int(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {s}")
+    return v
 
 
 @contextmanager
@@ -86,16 +97,20 @@ def run(args: argparse.Namespace) -> int:
         emit(args, {k: v for k, v in result.items() if k != "cameras"},
              f"distributed SLAT over {len(result.get('cameras', {}))} nodes; wrote {args.out}")
         return 0
+    from track.bk import LAGS
     from track.slat import solve
     from track.stopping import status
 
+    if args.lags is not None and args.method != "bk":
+        raise UsageError(f"--lags applies to --method bk only, got --method {args.method}")
+    lags = LAGS if args.lags is None else args.lags
     with _bar(f"slat {args.method}", scenario.steps) as cb:
-        res = solve(scenario, args.method, args.clique_size, progress=cb)
+        res = solve(scenario, args.method, args.clique_size, progress=cb, lags=lags)
     st = status(res.poses, scenario.camera_names, max_radius_m=args.stop_radius)
     todo = [s.name for s in st if not s.done]
     write_result(args.out, res.pose_json(), res.trajectory, method=args.method,
                  gauge=res.gauge, rejected_rows=int((~res.accepted).sum()),
-                 still_need_marker=todo)
+                 still_need_marker=todo, **({"bk_lags": lags} if args.method == "bk" else {}))
     if args.plot:
         from rig.viz_slat import plot_png
 
