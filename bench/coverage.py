@@ -162,17 +162,22 @@ def section_large(name: str, inst: CoverageInstance, limit_s: float, long_runs, 
     return row
 
 
+def _greedy_baselines(T) -> tuple[float, float]:
+    """Covered weight of plain greedy, and of greedy + 60 s of single-camera local search."""
+    s = Search(T, greedy(T))
+    plain = s.value
+    local_search(s, time.monotonic() + 60, pairs=False)
+    return plain, s.value
+
+
 def section_m2(limit_s: float, long_runs) -> dict:
     inst = S.office(M=2)
     T = build_table(inst)
     tw = T.total_weight
-    g = greedy(T)
-    s = Search(T, g)
-    plain = s.value
-    local_search(s, time.monotonic() + 60, pairs=False)
+    plain, searched = _greedy_baselines(T)
     plan = run_plan(inst, limit_s)
     best = max(plan["covered_weight"], best_known(T, long_runs))
-    row = {"plain_greedy": plain / tw, "greedy_plus_local_search": s.value / tw, "plan": plan,
+    row = {"plain_greedy": plain / tw, "greedy_plus_local_search": searched / tw, "plan": plan,
            "best_known": best / tw, "bound_gap_of_plan": plan["upper_bound"] / plan["coverage"] - 1,
            "bound_gap_of_plain_greedy": plan["upper_bound"] / (plain / tw) - 1}
     log("m2", json.dumps(row))
@@ -191,10 +196,7 @@ def section_m2_angle(limit_s: float, angle_deg: float, long_runs, bound_s: float
     T = build_table(inst)
     t_table = time.monotonic() - t0
     tw = T.total_weight
-    g = greedy(T)
-    s = Search(T, g)
-    plain = s.value
-    local_search(s, time.monotonic() + 60, pairs=False)
+    plain, searched = _greedy_baselines(T)
     plan = run_plan(inst, limit_s)
     best = max(plan["covered_weight"], best_known(T, long_runs))
     # the plan made without the angle, judged with it: what ignoring the constraint gets
@@ -208,7 +210,7 @@ def section_m2_angle(limit_s: float, angle_deg: float, long_runs, bound_s: float
     b_free, _, st_free = lagrangian_bound(build_table(free), bound_s, lower=best)
     row = {"min_ray_angle_deg": angle_deg, "points": T.total_count, "classes": T.A.shape[1],
            "seconds_table": t_table, "nonzeros": T.A.nnz, "nonzeros_relaxed": B.A.nnz,
-           "plain_greedy": plain / tw, "greedy_plus_local_search": s.value / tw, "plan": plan,
+           "plain_greedy": plain / tw, "greedy_plus_local_search": searched / tw, "plan": plan,
            "best_known": best / tw, "of_best_known": plan["covered_weight"] / best,
            "bound_gap_of_plan": plan["upper_bound"] / plan["coverage"] - 1,
            "free_plan_claims": plan_free["coverage"], "free_plan_with_angle": true_free,
