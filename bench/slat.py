@@ -28,11 +28,13 @@ def _row(res, truth, seconds):
     e = errors(res.poses, res.gauge, truth)
     return {"posed": len(res.poses), "rms_m": e["rms_m"], "rms_aligned_m": e["rms_aligned_m"],
             "rms_yaw_deg": e["rms_yaw_deg"], "inside95": e["inside95"], "seconds": seconds,
-            "rejected_rows": int((~res.accepted).sum())}
+            "rejected_rows": int((~res.accepted).sum()),
+            "relinearised": int(res.info.get("relinearised", 0))}
 
 
 def accuracy(layouts, out: Path, seeds=(0,)):
-    """KF, BK (K = 3, :data:`track.bk.LAGS` lags) and the batch MAP per layout and seed."""
+    """KF, BK (K = 3, :data:`track.bk.LAGS` lags) and the batch MAP per layout and seed; the
+    KF also as the paper's filter (never re-linearised), against the same batch."""
     rows = {}
     for lay in layouts:
         for seed in seeds:
@@ -45,6 +47,8 @@ def accuracy(layouts, out: Path, seeds=(0,)):
             kf = run_kf(sc)
             r["kf"] = _row(kf, truth, time.perf_counter() - tic)
             tic = time.perf_counter()
+            r["kf_plain"] = _row(run_kf(sc, relinearise=False), truth, time.perf_counter() - tic)
+            tic = time.perf_counter()
             bk = run_bk(sc, 3)
             r["bk3"] = _row(bk, truth, time.perf_counter() - tic)
             tic = time.perf_counter()
@@ -52,6 +56,7 @@ def accuracy(layouts, out: Path, seeds=(0,)):
             r["batch"] = _row(b, truth, time.perf_counter() - tic)
             r["kf_over_batch"] = r["kf"]["rms_m"] / r["batch"]["rms_m"]
             r["bk_over_batch"] = r["bk3"]["rms_m"] / r["batch"]["rms_m"]
+            r["kf_plain_over_batch"] = r["kf_plain"]["rms_m"] / r["batch"]["rms_m"]
             tg = truth_in_gauge(truth, kf.gauge)
             plot_png(out / f"{lay}_s{seed}_kf.png", kf, tg, f"{lay} seed {seed}: KF, + = truth")
             rows[f"{lay}/{seed}"] = r
@@ -61,10 +66,11 @@ def accuracy(layouts, out: Path, seeds=(0,)):
 
 
 def accuracy_markdown(rows: dict) -> str:
-    """One line per (layout, seed): the three estimators and the issue's targets."""
+    """One line per (layout, seed): the estimators and the issue's targets."""
     head = ("| scenario | seed | cameras (seen) | obs | false | KF RMS (m) | KF in 95 % | KF ratio "
             "| BK RMS (m) | BK in 95 % | BK ratio | batch RMS (m) | batch in 95 % "
-            "| KF / BK / batch time (s) |\n" + "|---" * 14 + "|\n")
+            "| paper's KF: RMS / in 95 % / ratio | re-linearisations KF / BK "
+            "| KF / BK / batch time (s) |\n" + "|---" * 16 + "|\n")
     lines = []
 
     def mark(ok: bool, text: str) -> str:
@@ -74,12 +80,16 @@ def accuracy_markdown(rows: dict) -> str:
         k, b, m = r["kf"], r["bk3"], r["batch"]
         kin, bin_ = f"{100 * k['inside95']:.0f} %", f"{100 * b['inside95']:.0f} %"
         kr, br = f"{r['kf_over_batch']:.2f}", f"{r['bk_over_batch']:.2f}"
+        p = r.get("kf_plain")
+        plain = (f"{p['rms_m']:.4f} / {100 * p['inside95']:.0f} % / "
+                 f"{r['kf_plain_over_batch']:.2f}" if p else "")
         lines.append(
             f"| {r['layout']} | {r['seed']} | {r['cameras']} ({r['seen']}) | {r['observations']} "
             f"| {r['false_rows']} | {k['rms_m']:.4f} | {mark(k['inside95'] >= 0.85, kin)} "
             f"| {mark(r['kf_over_batch'] <= 1.3, kr)} | {b['rms_m']:.4f} "
             f"| {mark(b['inside95'] >= 0.85, bin_)} | {mark(r['bk_over_batch'] <= 1.5, br)} "
-            f"| {m['rms_m']:.4f} | {100 * m['inside95']:.0f} % "
+            f"| {m['rms_m']:.4f} | {100 * m['inside95']:.0f} % | {plain} "
+            f"| {k.get('relinearised', 0)} / {b.get('relinearised', 0)} "
             f"| {k['seconds']:.0f} / {b['seconds']:.0f} / {m['seconds']:.0f} |")
     return head + "\n".join(lines) + "\n"
 
@@ -90,7 +100,7 @@ def fig3(out: Path, seed: int = 0):
     for lin in ("abs-ekf", "abs-ukf", "rop-ukf", "hybrid"):
         tic = time.perf_counter()
         try:
-            res = run_kf(sc, lin)
+            res = run_kf(sc, lin, relinearise=False)     # the paper's filters, as in Fig. 3
         except Exception as exc:                    # a diverging baseline is a result too
             rows[lin] = {"failed": str(exc)}
             continue

@@ -6,7 +6,7 @@ about the posterior (iterated posterior linearisation) cannot change it: the upd
 precise pixel already matches the exact posterior of its Gaussian prior. What does bias the
 filter is the integration over phi: bin centres on +-3 sigma (the paper's a = min(3 sigma, pi))
 drop the prior's tails, so every update shrinks var(phi) by ~2.7 % even when the pixel says
-nothing about phi; a wider span (``span_sd``) with no bin term keeps it.
+nothing about phi; a wider span (``span_sd``, 5 by default) with no bin term keeps it.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ MODEL = camera_model(K, (), (640, 480), 3.0, np.pi / 2, 1.0)     # the grid's ov
 POSE = np.array([0.0, 0.0, 0.3])
 P0, VEL = np.array([0.3, -0.2]), np.array([0.1, 0.02])
 R = np.eye(2) * 9.0
-WIDE = {"span_sd": 5.0, "bin_var": False}
+WIDE = {"span_sd": 5.0, "bin_var": False}     # the default
+PAPER = {"span_sd": 3.0, "bin_var": True}     # footnote 4's grid
 
 
 def _h(p: np.ndarray):
@@ -82,7 +83,7 @@ def test_uninformative_pixels_leave_the_yaw_variance_alone_with_the_wide_span():
     obs = MODEL.project(P0 + VEL, POSE)[0]
     flat = np.eye(2) * 1e10
     sds = {}
-    for name, opts in (("paper", {}), ("wide", WIDE)):
+    for name, opts in (("paper", PAPER), ("wide", WIDE), ("default", {})):
         m, P = mean.copy(), cov.copy()
         for _ in range(30):
             res = hybrid_update(m, P, obs, flat, _h, 8, **opts)
@@ -90,6 +91,7 @@ def test_uninformative_pixels_leave_the_yaw_variance_alone_with_the_wide_span():
         sds[name] = np.sqrt(P[8, 8] / cov[8, 8])
     assert sds["paper"] < 0.75                   # 0.987 per update: 0.67 after 30
     assert abs(sds["wide"] - 1.0) < 0.01
+    assert sds["default"] == sds["wide"]
 
 
 def _grid_chain_yaw_z(hybrid_options: dict, steps: int = 200) -> np.ndarray:
@@ -112,8 +114,8 @@ def _grid_chain_yaw_z(hybrid_options: dict, steps: int = 200) -> np.ndarray:
 
 
 def test_chain_of_overhead_cameras_keeps_honest_yaw_with_the_wide_span():
-    z_paper = _grid_chain_yaw_z({})
-    z_wide = _grid_chain_yaw_z({"span_sd": 5.0})
+    z_paper = _grid_chain_yaw_z(PAPER)
+    z_wide = _grid_chain_yaw_z({})
     assert z_wide.size >= 8
     assert z_paper.max() > 2.58                  # the 3-sigma grid: outside its 99 % interval
     assert z_wide.max() < 2.58

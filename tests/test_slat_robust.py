@@ -154,7 +154,9 @@ def _victim(sc):
 def test_an_isolated_false_start_is_not_trusted():
     """A blob 20 steps before camera 5's real track anchors it on a ring about a wrong object
     position, which the real track then fits in a wrong pose (1.5 m off when the start is
-    trusted); the start is dropped because no row follows it closely."""
+    trusted, with the paper's 3-sigma phi grid; the default 5-sigma grid happens to recover
+    here, so the fault is shown on the paper's); the start is dropped because no row follows
+    it closely."""
     sc, truth = small_tower()
     c = 5
     ts = sc.t[sc.cam == c]
@@ -163,15 +165,17 @@ def test_an_isolated_false_start_is_not_trusted():
     models = models_from_scenario(bad)
     name = sc.camera_names[c]
     err = {}
-    for confirm in (5, 10 ** 6):                   # the default, and the rule switched off
-        kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std)
-        run = run_filter(bad.t, bad.cam, bad.uv, models, kf, sc.pixel_noise_std,
-                         confirm_steps=confirm)
-        res = _result("kf", bad, run)
-        err[confirm] = errors(res.poses, res.gauge, truth)["per_camera"][name]["err_m"]
-        if confirm == 5:
-            assert not run.accepted[false_row] and c in run.reinitialised
-    assert err[5] < 0.05 and err[10 ** 6] > 0.5, err
+    for grid, opts in (("default", {}), ("paper", {"span_sd": 3.0, "bin_var": True})):
+        for confirm in (5, 10 ** 6):               # the default, and the rule switched off
+            kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std, hybrid_options=opts)
+            run = run_filter(bad.t, bad.cam, bad.uv, models, kf, sc.pixel_noise_std,
+                             confirm_steps=confirm)
+            res = _result("kf", bad, run)
+            err[grid, confirm] = errors(res.poses, res.gauge, truth)["per_camera"][name]["err_m"]
+            if confirm == 5:
+                assert not run.accepted[false_row] and c in run.reinitialised
+    assert err["default", 5] < 0.05 and err["paper", 5] < 0.05, err
+    assert err["paper", 10 ** 6] > 0.5, err
 
 
 def test_scattered_false_detections_do_not_reset_a_posed_camera():

@@ -16,6 +16,8 @@ information at the optimum.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse import eye as speye
@@ -26,7 +28,70 @@ from track.observation import models_from_scenario
 from track.rop import wrap
 from track.scenario import Scenario
 
-__all__ = ["batch_map"]
+__all__ = ["MapWindow", "Observations", "batch_map", "solve_window"]
+
+
+@dataclass(frozen=True)
+class Observations:
+    """What the MAP problem reads of a scenario (a :class:`Scenario` has the same fields):
+    rows t (N,), cam (N,), uv (N, 2), sorted by t; the noise of eq. 1 and of the pixels."""
+
+    t: np.ndarray
+    cam: np.ndarray
+    uv: np.ndarray
+    pixel_noise_std: float
+    velocity_noise_std: float
+
+
+@dataclass
+class MapWindow:
+    """The MAP over steps t0..t1: x = (positions (T, 2) raveled, then (x, y, yaw) per camera
+    of ``cams``), the rows it used (N,) bool, and the sparse LU of its Gauss-Newton
+    information (for covariances: :meth:`cov`)."""
+
+    x: np.ndarray
+    used: np.ndarray
+    t0: int
+    T: int
+    cams: list[int]
+    lu: object
+
+    def position_index(self, step: int) -> np.ndarray:
+        """(2,) indices of the object's position at ``step`` in x."""
+        k = 2 * (step - self.t0)
+        return np.arange(k, k + 2)
+
+    def camera_index(self, cam: int) -> np.ndarray:
+        """(3,) indices of camera ``cam``'s (x, y, yaw) in x."""
+        k = 2 * self.T + 3 * self.cams.index(cam)
+        return np.arange(k, k + 3)
+
+    def cov(self, idx: np.ndarray) -> np.ndarray:
+        """(k, k) covariance of x[idx] (the inverse information's block; the rest marginalised)."""
+        E = np.zeros((self.x.size, idx.size))
+        E[idx, np.arange(idx.size)] = 1.0
+        P = self.lu.solve(E)[idx]
+        return 0.5 * (P + P.T)
+
+
+def solve_window(obs, models, used: np.ndarray, x0: np.ndarray, t0: int, t1: int,
+                 cams: list[int], gauge: int, eligible: np.ndarray | None = None,
+                 gate_prob: float = 0.999, max_iter: int = 50) -> MapWindow:
+    """MAP of the positions at t0..t1 and the poses of ``cams`` (gauge fixed) from ``x0``.
+
+    ``used`` (N,) the rows to start from; after converging every ``eligible`` row (default:
+    all) in the window is re-gated on its residual and the problem solved again."""
+    col = {c: k for k, c in enumerate(cams)}
+    T = t1 - t0 + 1
+    gate_d2 = -2.0 * np.log1p(-gate_prob)
+    if eligible is None:
+        eligible = np.ones(len(used), bool)
+    x, used = _solve_gated(obs, models, used, x0, t0, t1, T, col, cams, gauge, gate_d2,
+                           max_iter, eligible)
+    rows = np.flatnonzero(used & np.isin(obs.cam, [*cams, gauge]))
+    _, J = _residuals_jacobian(obs, models, rows, x, t0, T, col, gauge, len(cams))
+    H = (J.T @ J).tocsc() + 1e-9 * speye(J.shape[1], format="csc")
+    return MapWindow(x, used, t0, T, list(cams), splu(H))
 
 
 def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_iter: int = 50):
@@ -37,34 +102,28 @@ def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_iter: int = 50)
     models = models_from_scenario(sc)
     gauge = names.index(start.gauge)
     cams = [names.index(n) for n in start.poses if names.index(n) != gauge]
-    col = {c: k for k, c in enumerate(cams)}
     t0 = int(start.run.first_step) if start.run is not None else int(sc.t.min())
     used = start.accepted & (sc.t >= t0)
     t1 = int(sc.t[used].max())
-    T = t1 - t0 + 1
-    nc = len(cams)
     x0 = np.concatenate([start.trajectory[t0:t1 + 1].ravel(),
                          np.concatenate([start.poses[names[c]][0] for c in cams]) if cams
                          else np.zeros(0)])
-    gate_d2 = -2.0 * np.log1p(-gate_prob)
-    x, used = _solve_gated(sc, models, used, x0, t0, t1, T, col, cams, gauge, gate_d2, max_iter)
-    rows = np.flatnonzero(used & np.isin(sc.cam, [*cams, gauge]))
-    r, J = _residuals_jacobian(sc, models, rows, x, t0, T, col, gauge, nc)
-    H = (J.T @ J).tocsc() + 1e-9 * speye(J.shape[1], format="csc")
-    lu = splu(H)
+    w = solve_window(sc, models, used, x0, t0, t1, cams, gauge, gate_prob=gate_prob,
+                     max_iter=max_iter)
+    x, used, T = w.x, w.used, w.T
     poses = {names[gauge]: (np.zeros(3), np.zeros((3, 3)))}
     for c in cams:
-        k = 2 * T + 3 * col[c]
-        E = np.zeros((H.shape[0], 3))
-        E[k:k + 3] = np.eye(3)
-        P = lu.solve(E)[k:k + 3]
-        m = x[k:k + 3].copy()
+        k = w.camera_index(c)
+        m = x[k].copy()
         m[2] = wrap(m[2])
-        poses[names[c]] = (m, 0.5 * (P + P.T))
+        poses[names[c]] = (m, w.cov(k))
     traj = np.empty((sc.steps, 2))
     traj[t0:t1 + 1] = x[:2 * T].reshape(T, 2)
     traj[:t0] = traj[t0]
     traj[t1 + 1:] = traj[t1]
+    rows = np.flatnonzero(used & np.isin(sc.cam, [*cams, gauge]))
+    r, _ = _residuals_jacobian(sc, models, rows, x, t0, T, {c: k for k, c in enumerate(cams)},
+                               gauge, len(cams))
     return SlatResult("batch", poses, traj, names[gauge], used, None, None,
                       {"cost": float(0.5 * r @ r), "observations": int(rows.size)})
 
@@ -154,7 +213,7 @@ def _levenberg_marquardt(fun, x, max_iter: int):
     return x
 
 
-def _solve_gated(sc, models, used, x, t0, t1, T, col, cams, gauge, gate_d2, max_iter):
+def _solve_gated(sc, models, used, x, t0, t1, T, col, cams, gauge, gate_d2, max_iter, eligible):
     nc = len(cams)
     for _ in range(3):
         rows = np.flatnonzero(used & np.isin(sc.cam, [*cams, gauge]))
@@ -164,7 +223,8 @@ def _solve_gated(sc, models, used, x, t0, t1, T, col, cams, gauge, gate_d2, max_
         if not np.all(np.isfinite(x)):
             raise SolverError("batch MAP diverged")
         # re-gate every row in range on its residual at the optimum
-        cand = np.flatnonzero((sc.t >= t0) & (sc.t <= t1) & np.isin(sc.cam, [*cams, gauge]))
+        cand = np.flatnonzero((sc.t >= t0) & (sc.t <= t1) & np.isin(sc.cam, [*cams, gauge])
+                              & eligible)
         rr = _obs_residuals(sc, models, cand, x, t0, T, col, gauge)
         d2 = np.zeros(len(used))
         d2[cand] = np.sum(rr ** 2, axis=1)

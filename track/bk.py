@@ -37,6 +37,7 @@ from track.junction_tree import JunctionTree
 from track.kf import conditional_update, local_update, psd_pinv
 from track.motion import OBJECT_DIM, F, predict_gaussian, process_noise
 from track.observation import CameraModel
+from track.relinearise import rebuild
 from track.rop import ROP_DIM, init_block, reanchor, to_absolute_gaussian, wrap
 
 __all__ = [
@@ -211,6 +212,7 @@ class BKFilter:
             raise ValueError("the conservative roll-up needs cliques that share no camera "
                              "(build_junction_tree(..., strategy='blocks')) and lags=0")
         self.conservative = conservative and len(tree.cliques) > 1
+        self.lags = lags
         self.beliefs = [new_belief(c, initial_speed_std, lags) for c in tree.cliques]
         self.R = np.eye(2) * pixel_std ** 2
         self.Q = process_noise(velocity_std)
@@ -325,6 +327,13 @@ class BKFilter:
     def inflate(self, factor: float) -> None:
         for b in self.beliefs:
             b.cov *= factor
+
+    def relinearise(self, state, posed: list[int]) -> None:
+        """Every clique's Gaussian from the MAP's (track.relinearise.rebuild per clique)."""
+        self._sync()
+        for b in self.beliefs:
+            rebuild(b.mean, b.cov, [c for c in b.cams if c in posed],
+                    lambda c, b=b: b.idx([c])[OBJECT_DIM:], state, b.lag_idx())
 
     def reset_camera(self, cam) -> None:
         self._sync()

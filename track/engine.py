@@ -37,9 +37,11 @@ from typing import Protocol
 import numpy as np
 
 from drivers.errors import SolverError
+from track.batch import Observations
 from track.hybrid import inverse_projection_uv
 from track.observation import CameraModel
-from track.rop import uniform_phi_var
+from track.relinearise import SETTLED_PHI_STD_RAD, laplace_state
+from track.rop import rop_to_absolute, uniform_phi_var, wrap
 
 __all__ = ["Backend", "FilterRun", "run_filter"]
 
@@ -56,6 +58,7 @@ class Backend(Protocol):
                     phi_var: float) -> None: ...
     def reset_camera(self, cam: int) -> None: ...
     def inflate(self, factor: float) -> None: ...
+    def relinearise(self, state, posed: list[int]) -> None: ...
     def object_mean(self) -> np.ndarray: ...
     def camera_absolute(self, cam: int) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -73,6 +76,7 @@ class FilterRun:
     backend: object = None
     reinitialised: list[int] = field(default_factory=list)
     inflations: int = 0                # fading-memory inflations forced by the gauge
+    relinearised: list[int] = field(default_factory=list)   # steps of re-linearisations
 
     def poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Camera index -> ((x, y, yaw), cov (3, 3)) for every posed camera."""
@@ -89,8 +93,19 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                backend: Backend, pixel_std: float, steps: int | None = None,
                gate_prob: float = 0.999, reset_after: int = 4, inflation: float = 4.0,
                max_inflations: int = 4, confirm_steps: int = 5,
-               progress: Callable[[int, int], None] | None = None) -> FilterRun:
-    """Run the online filter over observation rows (t (N,), cam (N,), uv (N, 2)), sorted by t."""
+               progress: Callable[[int, int], None] | None = None,
+               relinearise_velocity_std: float | None = None,
+               relinearise_every: int = 10, relinearise_shift: float = 0.1) -> FilterRun:
+    """Run the online filter over observation rows (t (N,), cam (N,), uv (N, 2)), sorted by t.
+
+    ``relinearise_velocity_std``: eq. 1's noise; given, the past is re-linearised
+    (track.relinearise) when a settled camera (or the gauge) fails the gate twice in a row,
+    before any fading memory or reset, and when a settled camera has moved more than
+    ``relinearise_shift`` (metres, or radians of yaw) since its own last observation (or the
+    last re-linearisation):
+    then its observations were linearised at a pose it has left, moved by evidence
+    elsewhere, which is what a loop closure does to a chain. At most once per
+    ``relinearise_every`` steps (the threshold and the skip are iSAM2's defaults)."""
     N = t.size
     T = int(steps if steps is not None else (t.max() + 1 if N else 0))
     gate_d2 = float(-2.0 * np.log1p(-gate_prob))   # chi-square, 2 dof, quantile gate_prob
@@ -109,6 +124,11 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     reinit: list[int] = []
     gauge_rows: list[int] = []        # accepted rows of the gauge camera
     gauge_bad = inflations = 0
+    bad_rows: list[list[int]] = [[] for _ in range(C)]   # the current rejection run's rows
+    gauge_bad_rows: list[int] = []
+    relin_steps: list[int] = []
+    ref_pose = np.full((C, 3), np.nan)   # a settled camera's pose where its rows were linearised
+    last_relin = -10 ** 9
     # the gauge: the first row whose ray meets the object plane
     gauge, start = -1, N
     for r in range(N):
@@ -120,6 +140,23 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
         raise SolverError("no observation meets the object's plane: nothing to localise")
     t0 = int(t[start])
     bounds = np.searchsorted(t, np.arange(T + 1))
+
+    def relinearise(step: int, r: int, run: list[int]) -> bool:
+        """Re-linearise at row r, the rejection run ``run`` (the closure) in the MAP's start;
+        the engine's state is updated. True if it ran."""
+        nonlocal last_relin, gauge_bad
+        if relinearise_velocity_std is None or step - last_relin < relinearise_every:
+            return False
+        last_relin = step
+        obs = Observations(t, cam, uv, pixel_std, relinearise_velocity_std)
+        ok = _relinearise(backend, models, obs, accepted, initialised, gauge, t0, step, r, traj,
+                          run)
+        if ok:
+            relin_steps.append(step)
+            bad_run[:] = 0
+            gauge_bad = 0
+            ref_pose[:] = np.nan
+        return ok
     for step in range(t0, T):
         tic = time.perf_counter()
         if step > t0:
@@ -140,6 +177,12 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     gauge_bad = 0
                     continue
                 gauge_bad += 1
+                gauge_bad_rows = (gauge_bad_rows if gauge_bad > 1 else []) + [r]
+                if (gauge_bad >= 2 and len(gauge_rows) > 1
+                        and relinearise(step, r, gauge_bad_rows)
+                        and accepted[r]):
+                    gauge_rows.append(r)
+                    continue
                 if len(gauge_rows) == 1 and gauge_bad >= 2:
                     # the gauge's first detection was false: place the object again from this
                     # one (cameras started from the false position fail their own gate and
@@ -172,6 +215,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                 ok = backend.update(c, o, gate_d2)
                 accepted[r] = ok
                 if ok:
+                    ref_pose[c] = np.nan
                     rows_since_init[c].append(r)
                     good_since_init[c] += 1
                     bad_run[c] = 0
@@ -182,7 +226,13 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     if step - last_bad_step[c] > confirm_steps:
                         bad_run[c] = 0
                     bad_run[c] += 1
+                    bad_rows[c] = (bad_rows[c] if bad_run[c] > 1 else []) + [r]
                     last_bad_step[c] = step
+                    if (bad_run[c] >= 2 and good_since_init[c] > 0 and _settled(backend, c)
+                            and relinearise(step, r, bad_rows[c]) and accepted[r]):
+                        rows_since_init[c].append(r)
+                        good_since_init[c] += 1
+                        continue
                     if ((good_since_init[c] == 0 and bad_since_init[c] >= 2)
                             or bad_run[c] >= reset_after):
                         if good_since_init[c] == 0:
@@ -206,6 +256,17 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
             good_since_init[c] = bad_since_init[c] = bad_run[c] = 0
             rows_since_init[c] = [r]
             init_step[c] = step
+        if relinearise_velocity_std is not None and step - last_relin >= relinearise_every:
+            pose = np.full((C, 3), np.nan)
+            for c in np.flatnonzero(initialised):
+                if c != gauge and _settled(backend, int(c)):
+                    pose[c] = rop_to_absolute(backend.camera_block(int(c))[0])
+            moved = (np.linalg.norm(pose[:, :2] - ref_pose[:, :2], axis=1) > relinearise_shift
+                     ) | (np.abs(wrap(pose[:, 2] - ref_pose[:, 2])) > relinearise_shift)
+            if np.any(moved[np.isfinite(ref_pose[:, 0]) & np.isfinite(pose[:, 0])]):
+                relinearise(step, bounds[step + 1] - 1, [])
+            else:
+                ref_pose[:] = np.where(np.isnan(ref_pose), pose, ref_pose)
         traj[step] = backend.object_mean()
         times[step] = time.perf_counter() - tic
         if progress is not None:
@@ -213,7 +274,39 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     traj[:t0] = traj[t0]
     if not np.all(np.isfinite(traj)):
         raise SolverError("the filter diverged (non-finite object estimate)")
-    return FilterRun(gauge, t0, traj, accepted, initialised, times, backend, reinit, inflations)
+    return FilterRun(gauge, t0, traj, accepted, initialised, times, backend, reinit, inflations,
+                     relin_steps)
+
+
+def _settled(backend: Backend, c: int) -> bool:
+    """A camera whose yaw is narrow enough for the MAP's (x, y, yaw) (track.relinearise)."""
+    _, P = backend.camera_block(c)
+    return bool(P.shape[0] == 5 and P[4, 4] <= SETTLED_PHI_STD_RAD ** 2)
+
+
+def _relinearise(backend: Backend, models: list[CameraModel], obs: Observations,
+                 accepted: np.ndarray, initialised: np.ndarray, gauge: int, t0: int, step: int,
+                 r: int, traj: np.ndarray, closure: list[int]) -> bool:
+    """The MAP of rows 0..r replaces the backend's Gaussian; ``accepted`` takes the MAP's gate
+    for the settled cameras' and the gauge's rows. The MAP starts from the accepted rows and
+    the ``closure`` rows (which the filter's gate refused: without them the MAP would only
+    re-solve the drifted chain, and its own gate would refuse them at that optimum too)."""
+    posed = [int(c) for c in np.flatnonzero(initialised) if c != gauge]
+    settled = [c for c in posed if _settled(backend, c)]
+    poses = np.array([backend.camera_absolute(c)[0] for c in settled]).reshape(-1, 3)
+    positions = traj[t0:step + 1, :2].copy()
+    positions[-1] = backend.object_mean()[:2]
+    upto = np.arange(obs.t.size) <= r
+    mine = np.isin(obs.cam, [*settled, gauge])
+    start = accepted.copy()
+    start[closure] = True
+    state = laplace_state(obs, models, start & upto & mine, step, t0, gauge, positions,
+                          settled, poses, lags=getattr(backend, "lags", 0), eligible=upto & mine)
+    if state is None:
+        return False
+    backend.relinearise(state, posed)
+    accepted[upto & mine] = state.used[upto & mine]
+    return True
 
 
 def _place_object(backend: Backend, model: CameraModel, obs: np.ndarray, pixel_std: float

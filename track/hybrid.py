@@ -7,7 +7,9 @@ observation function on local points. The filters then carry the local posterior
 the state exactly (kf.conditional_update). Every function returns a :class:`LocalUpdate`.
 
 Hybrid conditional linearisation (eqs. 8-10): pick integration points phi_j for the camera
-angle evenly spaced on [phi_mean - a, phi_mean + a], a = min(3 sigma_phi, pi); for each, condition
+angle evenly spaced on [phi_mean - a, phi_mean + a], a = min(5 sigma_phi, pi) (the paper's
+footnote 4 says 3 sigma: see :func:`hybrid_update` for why not; ``span_sd=3, bin_var=True``
+is the paper's grid); for each, condition
 the prior on phi = phi_j, run an unscented transform over the remaining variables and
 instantiate the observation in that component (exact Gaussian conditioning); weight component j
 by p(phi_j) N(o; y_j, S_j) and moment-match the mixture. When the posterior over phi is much
@@ -129,8 +131,8 @@ def phi_grid(phi_mean: float, phi_std: float, step_rad: float, lo: int = 9, hi: 
 
 def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndarray, h: Obs,
                   phi_index: int, step_rad: float = 0.02, refine_ess: float = 6.0,
-                  kappa: float = 1.0, arcs: tuple = (), span_sd: float = 3.0,
-                  bin_var: bool = True) -> LocalUpdate:
+                  kappa: float = 1.0, arcs: tuple = (), span_sd: float = 5.0,
+                  bin_var: bool = False) -> LocalUpdate:
     """Hybrid conditional linearisation (eq. 9) of the observation; angle at ``phi_index``.
 
     ``arcs``: pairs (i, j) of local indices of 2-vectors x_i - x_j (j None: x_i alone) that turn
@@ -140,12 +142,17 @@ def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndar
     between tangent and arc as evidence on phi, so the filter would grow over-confident in
     both phi and the object's heading as a track lengthens.
 
-    ``span_sd``: the grid covers mean +- span_sd sigma of the prior's phi (the paper: 3). Bin
-    centres on +-3 sigma drop the Gaussian's tails, so each update multiplies var(phi) by
-    ~0.973 even when the pixel carries no information on phi; along a chain of cameras that
-    compounds into a yaw far surer than the data allow. 5 keeps var(phi) to 1e-5.
+    ``span_sd``: the grid covers mean +- span_sd sigma of the prior's phi (default 5; the
+    paper's footnote 4: 3). Bin centres on +-3 sigma drop the Gaussian's tails, so each
+    update multiplies var(phi) by ~0.973 even when the pixel carries no information on phi;
+    along a chain of cameras that compounds into a yaw far surer than the data allow
+    (tests/test_slat_iterated.py), and evidence that phi is 3-4 sigma off (a drifted chain)
+    finds no grid point there. 5 keeps var(phi) to 1e-5. With the past re-linearised at loop
+    closures (track.relinearise) it is the better grid on 14 of 15 benchmark runs
+    (docs/benchmarks/slat.md).
     ``bin_var``: add spacing^2 / 12 to var(phi) (a floor for posteriors narrower than a
-    bin); with the wide span the grid moments are already exact and it only inflates.
+    bin; the paper's grid needs it); with the wide span the grid moments are already exact
+    and it only inflates.
     """
     var_phi = float(cov[phi_index, phi_index])
     sd = np.sqrt(max(var_phi, 1e-18))
@@ -171,7 +178,7 @@ def hybrid_update(mean: np.ndarray, cov: np.ndarray, obs: np.ndarray, R: np.ndar
     return out
 
 
-def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=(), bin_var=True):
+def _hybrid_pass(mean, cov, obs, R, h, p, phis, spacing, kappa, arcs=(), bin_var=False):
     n = mean.size
     r_idx = np.array([i for i in range(n) if i != p])
     var_phi = max(float(cov[p, p]), 1e-18)

@@ -17,6 +17,7 @@ import numpy as np
 from track.hybrid import LocalUpdate, eigh_sym, ekf_update, hybrid_update, unscented_update
 from track.motion import OBJECT_DIM, predict_gaussian, process_noise
 from track.observation import CameraModel
+from track.relinearise import LaplaceState, rebuild
 from track.rop import (
     ROP_DIM,
     init_block,
@@ -199,6 +200,13 @@ class JointKF:
         """Fading memory: every covariance times ``factor`` (the engine's answer to a gauge
         whose observations keep failing the gate)."""
         self.cov *= factor
+
+    def relinearise(self, state: LaplaceState, posed: list[int]) -> None:
+        """Replace the Gaussian by the MAP's (track.relinearise); ``posed``: every camera with
+        a pose estimate (those not in ``state`` keep p(block | M))."""
+        if self.block != ROP_DIM:
+            raise ValueError("re-linearisation needs the ROP blocks (hybrid or rop-ukf)")
+        rebuild(self.mean, self.cov, posed, self.idx, state)
 
     def reset_camera(self, cam: int) -> None:
         i = self.idx(cam)

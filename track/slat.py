@@ -70,20 +70,25 @@ def _result(method: str, sc: Scenario, run: FilterRun, **info) -> SlatResult:
 
 def run_kf(sc: Scenario, linearisation: str = "hybrid",
            progress: Callable[[int, int], None] | None = None,
-           reanchor: bool = True, young_mixture: bool = False) -> SlatResult:
+           reanchor: bool = True, young_mixture: bool = False,
+           relinearise: bool = True) -> SlatResult:
     """The joint KF with the given linearisation (hybrid, rop-ukf, abs-ukf, abs-ekf);
     ``reanchor``: move each ROP anchor to the object after every update (track.rop.reanchor);
     ``young_mixture`` (hybrid only): hold a newly seen camera as a mixture over its yaw until
-    the yaw is narrow (track.kf_mixture)."""
+    the yaw is narrow (track.kf_mixture); ``relinearise`` (ROP linearisations, not with the
+    mixture): re-linearise the past at loop closures (track.relinearise); False is the
+    paper's filter."""
     models = models_from_scenario(sc)
     if linearisation == "hybrid" and young_mixture:
         kf = MixtureKF(models, sc.pixel_noise_std, sc.velocity_noise_std, reanchor_rop=reanchor)
     else:
         kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std, linearisation,
                      reanchor_rop=reanchor)
+    relin = relinearise and not young_mixture and linearisation in ("hybrid", "rop-ukf")
     run = run_filter(sc.t, sc.cam, sc.uv, models, kf, sc.pixel_noise_std, steps=sc.steps,
-                     progress=progress)
-    return _result("kf", sc, run, linearisation=linearisation)
+                     progress=progress,
+                     relinearise_velocity_std=sc.velocity_noise_std if relin else None)
+    return _result("kf", sc, run, linearisation=linearisation, relinearised=len(run.relinearised))
 
 
 def junction_tree_for(sc: Scenario, clique_size: int, gauge: int | None = None) -> JunctionTree:
@@ -95,30 +100,32 @@ def junction_tree_for(sc: Scenario, clique_size: int, gauge: int | None = None) 
 
 def run_bk(sc: Scenario, clique_size: int = 3,
            progress: Callable[[int, int], None] | None = None,
-           reanchor: bool = True, lags: int = LAGS) -> SlatResult:
+           reanchor: bool = True, lags: int = LAGS, relinearise: bool = True) -> SlatResult:
     """Centralised BK with cliques of ``clique_size`` cameras; per-camera marginals out.
 
     ``lags``: past object positions kept in every clique (:data:`track.bk.LAGS`; 0 is the
     paper's BK). ``reanchor=False, lags=0`` is what the distributed filter (whose evidence
-    factors live on fixed variables) runs."""
+    factors live on fixed variables) runs. ``relinearise``: as in :func:`run_kf`."""
     models = models_from_scenario(sc)
     tree = junction_tree_for(sc, clique_size)
     bk = BKFilter(models, tree, sc.pixel_noise_std, sc.velocity_noise_std, reanchor_rop=reanchor,
                   lags=lags)
     run = run_filter(sc.t, sc.cam, sc.uv, models, bk, sc.pixel_noise_std, steps=sc.steps,
-                     progress=progress)
+                     progress=progress,
+                     relinearise_velocity_std=sc.velocity_noise_std if relinearise else None)
     return _result("bk", sc, run, clique_size=clique_size, cliques=len(tree.cliques), lags=lags,
-                   messages=bk.messages)
+                   messages=bk.messages, relinearised=len(run.relinearised))
 
 
 def solve(sc: Scenario, method: str = "kf", clique_size: int = 3,
-          progress: Callable[[int, int], None] | None = None, lags: int = LAGS) -> SlatResult:
+          progress: Callable[[int, int], None] | None = None, lags: int = LAGS,
+          relinearise: bool = True) -> SlatResult:
     if method == "kf":
-        return run_kf(sc, progress=progress)
+        return run_kf(sc, progress=progress, relinearise=relinearise)
     if method == "bk":
-        return run_bk(sc, clique_size, progress=progress, lags=lags)
+        return run_bk(sc, clique_size, progress=progress, lags=lags, relinearise=relinearise)
     if method == "batch":
         from track.batch import batch_map
 
-        return batch_map(sc, run_kf(sc, progress=progress))
+        return batch_map(sc, run_kf(sc, progress=progress, relinearise=relinearise))
     raise ValueError(f"method must be one of {METHODS}")

@@ -17,6 +17,7 @@ examples:
   rig slat scen/ --out poses.json                    # joint Kalman filter (default)
   rig slat scen/ --out poses.json --method bk --clique-size 3 --plot poses.png
   rig slat scen/ --out poses.json --method batch     # offline MAP smoother (baseline)
+  rig slat scen/ --out poses.json --no-relinearise   # the paper's filter, never re-linearised
   rig slat scen/ --distributed --loss 0.2 --epochs 20 --out poses.json
 
 The result is in the paper's gauge: the first camera to see the marker is at the origin with
@@ -43,6 +44,11 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="with --method bk: past object positions kept in every clique "
                         "(default 16; 0 is the paper's BK: faster, over-confident when many "
                         "cameras see the marker at once)")
+    p.add_argument("--no-relinearise", action="store_true",
+                   help="the paper's filter: each observation linearised once, never again "
+                        "(faster; on long loops of cameras seen one at a time the chain "
+                        "drifts). By default the past is re-linearised (a MAP solve) when a "
+                        "loop closure moves a settled camera by more than 0.1 m or 0.1 rad")
     p.add_argument("--plot", metavar="PNG", help="also draw the 95%% regions into this PNG")
     p.add_argument("--rerun", metavar="RRD", help="also write a rerun recording")
     p.add_argument("--stop-radius", type=positive_float, default=0.10, metavar="M",
@@ -105,12 +111,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--lags applies to --method bk only, got --method {args.method}")
     lags = LAGS if args.lags is None else args.lags
     with _bar(f"slat {args.method}", scenario.steps) as cb:
-        res = solve(scenario, args.method, args.clique_size, progress=cb, lags=lags)
+        res = solve(scenario, args.method, args.clique_size, progress=cb, lags=lags,
+                    relinearise=not args.no_relinearise)
     st = status(res.poses, scenario.camera_names, max_radius_m=args.stop_radius)
     todo = [s.name for s in st if not s.done]
     write_result(args.out, res.pose_json(), res.trajectory, method=args.method,
                  gauge=res.gauge, rejected_rows=int((~res.accepted).sum()),
-                 still_need_marker=todo, **({"bk_lags": lags} if args.method == "bk" else {}))
+                 still_need_marker=todo,
+                 **({"relinearised": int(res.info["relinearised"])}
+                    if "relinearised" in res.info else {}),
+                 **({"bk_lags": lags} if args.method == "bk" else {}))
     if args.plot:
         from rig.viz_slat import plot_png
 

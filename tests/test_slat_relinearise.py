@@ -1,0 +1,129 @@
+"""Re-linearising the past at loop closures (track.relinearise, the engine's triggers)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from slat_helpers import small_tower
+
+from track.batch import batch_map
+from track.gauge import errors
+from track.motion import OBJECT_DIM
+from track.relinearise import LaplaceState, laplace_state, rebuild
+from track.rop import to_absolute_gaussian
+from track.slat import run_bk, run_kf
+from track.synth import grid
+
+
+def _random_spd(rng, n, scale=1.0):
+    A = rng.normal(size=(n, n))
+    return scale * (A @ A.T / n + 0.1 * np.eye(n))
+
+
+def test_laplace_state_over_the_whole_run_is_the_batch_map():
+    """The window ending at the last step is the batch MAP: same camera means and covariances,
+    and the object state is (p_T, p_T - p_{T-1}) plus one step of velocity noise."""
+    sc, _ = small_tower()
+    kf = run_kf(sc, relinearise=False)
+    b = batch_map(sc, kf)
+    names = sc.camera_names
+    gauge = names.index(kf.gauge)
+    cams = [names.index(n) for n in kf.poses if names.index(n) != gauge]
+    t0 = kf.run.first_step
+    used = kf.accepted & (sc.t >= t0)
+    step = int(sc.t[used].max())
+    s = laplace_state(sc, [m for m in _models(sc)], used, step, t0, gauge,
+                      kf.trajectory[t0:step + 1], cams,
+                      np.array([kf.poses[names[c]][0] for c in cams]), lags=3)
+    for c in cams:
+        i = s.camera(c)
+        np.testing.assert_allclose(s.mean[i[:2]], b.poses[names[c]][0][:2], atol=1e-6)
+        np.testing.assert_allclose(s.cov[np.ix_(i, i)], b.poses[names[c]][1], rtol=1e-5,
+                                   atol=1e-12)
+    np.testing.assert_allclose(s.mean[:2], b.trajectory[step], atol=1e-6)
+    np.testing.assert_allclose(s.mean[2:4], b.trajectory[step] - b.trajectory[step - 1],
+                               atol=1e-6)
+    lag = s.lag_index()
+    np.testing.assert_allclose(s.mean[lag[:2]], b.trajectory[step - 1], atol=1e-6)
+    np.testing.assert_allclose(s.mean[lag[4:6]], b.trajectory[step - 3], atol=1e-6)
+    # Var(v) = Var(p_T - p_{T-1}) + sigma_v^2: the velocity noise of the step ahead
+    assert np.all(np.diag(s.cov)[2:4] > sc.velocity_noise_std ** 2)
+    assert np.all(np.linalg.eigvalsh(s.cov) > -1e-12)
+
+
+def _models(sc):
+    from track.observation import models_from_scenario
+
+    return models_from_scenario(sc)
+
+
+def test_rebuild_settled_blocks_are_the_map_pose_and_young_blocks_keep_their_conditional():
+    rng = np.random.default_rng(4)
+    n = OBJECT_DIM + 5 * 3                     # object, cameras 0, 1 (settled), 2 (young)
+    mean, cov = rng.normal(size=n), _random_spd(rng, n, 0.2)
+
+    def blk(c):
+        return np.arange(OBJECT_DIM + 5 * c, OBJECT_DIM + 5 * c + 5)
+
+    m_obj = OBJECT_DIM + 3 * 2
+    S = _random_spd(rng, m_obj, 0.05)
+    # the state's object marginal equals the filter's: the young block must not change
+    S[:4, :4] = cov[:4, :4]
+    smean = rng.normal(size=m_obj)
+    smean[:4] = mean[:4]
+    state = LaplaceState([0, 1], smean, S, 0, np.zeros(0, bool))
+    young_before = mean[blk(2)].copy(), cov[np.ix_(blk(2), blk(2))].copy()
+    m2, c2 = mean.copy(), cov.copy()
+    rebuild(m2, c2, [0, 1, 2], blk, state)
+    for c in (0, 1):
+        mu, P = to_absolute_gaussian(m2[blk(c)], c2[np.ix_(blk(c), blk(c))])
+        i = state.camera(c)
+        np.testing.assert_allclose(mu, state.mean[i], atol=1e-9)
+        np.testing.assert_allclose(P, state.cov[np.ix_(i, i)], rtol=2e-3, atol=1e-12)
+    np.testing.assert_allclose(m2[:4], state.mean[:4])
+    np.testing.assert_allclose(c2[:4, :4], state.cov[:4, :4])
+    np.testing.assert_allclose(m2[blk(2)], young_before[0], atol=1e-12)
+    np.testing.assert_allclose(c2[np.ix_(blk(2), blk(2))], young_before[1], atol=1e-12)
+    assert np.min(np.linalg.eigvalsh(0.5 * (c2 + c2.T))) > -1e-10
+    # a new object estimate moves the young block along its regression on the object
+    state.mean[:2] += 0.3
+    m3, c3 = mean.copy(), cov.copy()
+    rebuild(m3, c3, [0, 1, 2], blk, state)
+    K = cov[np.ix_(blk(2), range(4))] @ np.linalg.inv(cov[:4, :4])
+    np.testing.assert_allclose(m3[blk(2)], mean[blk(2)] + K @ (state.mean[:4] - mean[:4]),
+                               atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def small_grid():
+    """A 3 x 6 overhead grid, walked twice round: a loop whose chain the plain KF bends
+    wrongly (seed chosen so that the plain filter's error is several times the batch's)."""
+    return grid(seed=GRID_SEED, rows=3, cols=6)
+
+
+GRID_SEED = 0
+
+
+def test_relinearising_at_loop_closures_brings_the_kf_to_the_batch(small_grid):
+    sc, truth = small_grid
+    plain = run_kf(sc, relinearise=False)
+    relin = run_kf(sc)
+    batch = batch_map(sc, relin)
+    ep, er, eb = (errors(r.poses, r.gauge, truth) for r in (plain, relin, batch))
+    assert relin.run.relinearised                      # the trigger fired
+    assert not plain.run.relinearised
+    assert set(relin.poses) == set(plain.poses)
+    # the fault: without re-linearisation the loop closes on a wrongly bent chain
+    assert ep["rms_m"] > 2.0 * eb["rms_m"]
+    assert er["rms_m"] <= 1.3 * eb["rms_m"]
+    assert er["inside95"] >= 0.85
+
+
+def test_bk_relinearises_like_the_kf(small_grid):
+    sc, truth = small_grid
+    bk = run_bk(sc, clique_size=3)
+    batch = batch_map(sc, bk)
+    e, eb = errors(bk.poses, bk.gauge, truth), errors(batch.poses, batch.gauge, truth)
+    assert bk.run.relinearised
+    assert e["rms_m"] <= 1.5 * eb["rms_m"]
+    assert e["inside95"] >= 0.85

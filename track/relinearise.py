@@ -1,0 +1,160 @@
+"""Re-linearising the past at a loop closure: the filter's Gaussian rebuilt from the MAP so far.
+
+An online Gaussian filter linearises each observation once, at the estimate of its time. Along
+a chain of cameras that the object crosses one at a time, each camera's yaw rests on the ones
+before it; when the object comes back to a camera it saw long ago (a loop closure) the chain
+may have turned by tens of degrees, and the joint Gaussian holds the chain's positions as
+linear functions of yaws linearised where they were wrong. One linear update cannot bend such
+a chain back (the EKF-SLAM loop-closure problem; measured on the overhead grid,
+docs/benchmarks/slat.md): the revisited camera's pixels fail the gate, or pull the chain into
+a wrong shape.
+
+So when the engine sees that inconsistency, it solves the MAP problem of everything observed
+so far (:func:`track.batch.solve_window`, started from the filter's own trajectory and poses)
+and replaces the filter's Gaussian by the Laplace approximation at that optimum
+(:func:`laplace_state`): the current object state, every settled camera's pose and, for BK,
+the past positions, with their joint covariance from the inverse Gauss-Newton information (the
+rest of the trajectory marginalised). Between closures the filter is the plain online one.
+
+A camera whose yaw is still wide (a ring after one observation, Fig. 4b) has no useful
+Gaussian in (x, y, yaw), so it stays out of the MAP and keeps its ROP block's conditional on
+the object state (:func:`rebuild`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from track.batch import Observations, solve_window
+from track.motion import OBJECT_DIM
+from track.observation import CameraModel
+from track.rop import ROP_DIM, wrap
+
+__all__ = ["SETTLED_PHI_STD_RAD", "LaplaceState", "laplace_state", "rebuild"]
+
+# A camera joins the MAP once its yaw sd is below this (the ROP re-anchoring threshold,
+# track.rop.reanchor): a wider yaw is a ring or an arc, which (x, y, yaw) cannot hold.
+SETTLED_PHI_STD_RAD = 0.35
+
+
+@dataclass
+class LaplaceState:
+    """The MAP's Gaussian over (object (x, y, vx, vy) (4), then (x, y, yaw) per camera of
+    ``cams``, then the object's position 1..``lags`` steps ago, newest first).
+
+    mean (4 + 3k + 2 lags,), cov (same, same); ``used`` (N,) the rows of the MAP."""
+
+    cams: list[int]
+    mean: np.ndarray
+    cov: np.ndarray
+    lags: int
+    used: np.ndarray
+
+    def camera(self, cam: int) -> np.ndarray:
+        """(3,) indices of a camera's (x, y, yaw)."""
+        k = OBJECT_DIM + 3 * self.cams.index(cam)
+        return np.arange(k, k + 3)
+
+    def lag_index(self) -> np.ndarray:
+        """(2 lags,) indices of the past positions."""
+        n = self.mean.size
+        return np.arange(n - 2 * self.lags, n)
+
+
+def laplace_state(obs: Observations, models: list[CameraModel], used: np.ndarray, step: int,
+                  t0: int, gauge: int, positions: np.ndarray, cams: list[int],
+                  poses: np.ndarray, lags: int = 0, eligible: np.ndarray | None = None,
+                  gate_prob: float = 0.999) -> LaplaceState | None:
+    """The MAP of steps t0..step and its Laplace approximation at the current step.
+
+    Parameters
+    ----------
+    used : (N,) bool
+        Rows the filter has accepted so far (rows after the current one must be False).
+    positions : (step - t0 + 1, 2)
+        The filter's object positions, the MAP's start.
+    cams, poses : list of k camera indices (not the gauge), (k, 3) their (x, y, yaw) start.
+    eligible : (N,) bool
+        Rows the MAP may re-admit at its gate (default: every row up to the last used one).
+
+    Returns None when the window is too short to give the velocity and the lags.
+    """
+    if step - t0 < max(lags, 1) + 1:
+        return None
+    x0 = np.concatenate([np.asarray(positions, float).ravel(), np.asarray(poses, float).ravel()])
+    if eligible is None:
+        eligible = np.arange(len(used)) <= np.flatnonzero(used).max()
+    w = solve_window(obs, models, used, x0, t0, step, list(cams), gauge, eligible,
+                     gate_prob=gate_prob)
+    now, before = w.position_index(step), w.position_index(step - 1)
+    past = [w.position_index(step - k) for k in range(2, lags + 1)]
+    idx = np.concatenate([now, before, *[w.camera_index(c) for c in cams], *past])
+    mu, P = w.x[idx], w.cov(idx)
+    # v_step = p_step - p_{step-1} + e (eq. 1 written on positions, as the MAP has it): the
+    # state is a linear map of the MAP's variables plus one step's velocity noise
+    k3 = 3 * len(cams)
+    A = np.zeros((OBJECT_DIM + k3 + 2 * lags, idx.size))
+    A[0:2, 0:2] = np.eye(2)
+    A[2:4, 0:2], A[2:4, 2:4] = np.eye(2), -np.eye(2)
+    A[4:4 + k3, 4:4 + k3] = np.eye(k3)
+    if lags:
+        A[4 + k3:6 + k3, 2:4] = np.eye(2)                      # 1 step ago
+        A[6 + k3:, 4 + k3:] = np.eye(2 * (lags - 1))           # 2..lags steps ago
+    mean = A @ mu
+    cov = A @ P @ A.T
+    cov[2:4, 2:4] += np.eye(2) * obs.velocity_noise_std ** 2
+    for c in range(len(cams)):
+        mean[OBJECT_DIM + 3 * c + 2] = wrap(mean[OBJECT_DIM + 3 * c + 2])
+    return LaplaceState(list(cams), mean, 0.5 * (cov + cov.T), lags, w.used)
+
+
+def rebuild(mean: np.ndarray, cov: np.ndarray, cams: list[int], block_index, state: LaplaceState,
+            lag_index: np.ndarray | None = None) -> None:
+    """Replace a filter Gaussian (object first, ROP blocks) by ``state``, in place.
+
+    Settled cameras (in ``state.cams``) get the block (x, y, 0, 0, yaw): anchored at the camera
+    itself, a linear (exact) image of the MAP's pose. Every other posed camera in ``cams``
+    keeps its conditional given the object state, p(block | M) from the filter, with M now
+    from the MAP (its correlations with the settled cameras run through M). ``block_index(c)``
+    gives camera c's 5 indices; ``lag_index`` the filter's past positions (BK), which must
+    match ``state.lags``.
+    """
+    obj = np.arange(OBJECT_DIM)
+    young = [c for c in cams if c not in state.cams]
+    yi = np.concatenate([block_index(c) for c in young]) if young else np.zeros(0, int)
+    # the filter's p(young | M): y = mu_y + K (M - mu_M) + e, Cov(e) = S
+    K = cov[np.ix_(yi, obj)] @ np.linalg.pinv(cov[np.ix_(obj, obj)], rcond=1e-12)
+    S = cov[np.ix_(yi, yi)] - K @ cov[np.ix_(obj, yi)]
+    mu_y = mean[yi] + K @ (state.mean[:OBJECT_DIM] - mean[obj])
+    # the new joint over (object, settled blocks, past positions) is a linear map of state
+    settled = [c for c in cams if c in state.cams]
+    rows = [obj] + [block_index(c) for c in settled]
+    if state.lags:
+        rows.append(np.asarray(lag_index))
+    dst = np.concatenate(rows)
+    B = np.zeros((dst.size, state.mean.size))
+    B[:OBJECT_DIM, :OBJECT_DIM] = np.eye(OBJECT_DIM)
+    r = OBJECT_DIM
+    for c in settled:
+        k = state.camera(c)
+        B[r, k[0]] = B[r + 1, k[1]] = B[r + 4, k[2]] = 1.0   # (x, y, u = 0, v = 0, yaw)
+        r += ROP_DIM
+    if state.lags:
+        B[r:, state.lag_index()] = np.eye(2 * state.lags)
+    m_new = B @ state.mean
+    P_new = B @ state.cov @ B.T
+    cov[dst, :] = 0.0
+    cov[:, dst] = 0.0
+    cov[yi, :] = 0.0
+    cov[:, yi] = 0.0
+    mean[dst] = m_new
+    cov[np.ix_(dst, dst)] = P_new
+    if yi.size:
+        # Cov(y, z) = K Cov(M, z) for z in the new joint; Cov(y, y) = K P_MM K' + S
+        C_yz = K @ P_new[:OBJECT_DIM]
+        mean[yi] = mu_y
+        cov[np.ix_(yi, dst)] = C_yz
+        cov[np.ix_(dst, yi)] = C_yz.T
+        cov[np.ix_(yi, yi)] = K @ P_new[:OBJECT_DIM, :OBJECT_DIM] @ K.T + S
