@@ -127,3 +127,45 @@ def test_bk_relinearises_like_the_kf(small_grid):
     assert bk.run.relinearised
     assert e["rms_m"] <= 1.5 * eb["rms_m"]
     assert e["inside95"] >= 0.85
+
+
+def _engine_run(sc, relinearise: bool, **kw):
+    from track.engine import run_filter
+    from track.kf import JointKF
+    from track.slat import _result
+
+    models = _models(sc)
+    kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std)
+    run = run_filter(sc.t, sc.cam, sc.uv, models, kf, sc.pixel_noise_std, steps=sc.steps,
+                     relinearise_velocity_std=sc.velocity_noise_std if relinearise else None,
+                     **kw)
+    return run, _result("kf", sc, run)
+
+
+def test_a_closure_the_gate_refuses_is_readmitted_by_the_map(small_grid):
+    """With the drift trigger off, the closing camera's and the gauge's pixels fail the gate:
+    the plain filter rejects them and inflates its covariance; re-linearising with those rows
+    in the MAP's start takes them in and closes the loop."""
+    sc, truth = small_grid
+    plain, p = _engine_run(sc, False, relinearise_shift=np.inf)
+    relin, r = _engine_run(sc, True, relinearise_shift=np.inf)
+    assert (~plain.accepted).sum() >= 5 and plain.inflations > 0
+    causes = {c for _, c in relin.relinearised}
+    assert causes and causes <= {"gate", "gauge"}
+    assert relin.inflations == 0
+    assert (~relin.accepted).sum() == 0            # no genuine row is lost at the closure
+    assert errors(p.poses, p.gauge, truth)["rms_m"] > 0.5
+    assert errors(r.poses, r.gauge, truth)["rms_m"] < 0.05
+
+
+def test_a_closure_the_gate_lets_through_needs_the_drift_trigger():
+    """Seed 3: the loop closes inside the gate, so only the cameras' drift from where their
+    rows were linearised shows it."""
+    sc, truth = grid(seed=3, rows=3, cols=6)
+    gate_only, g = _engine_run(sc, True, relinearise_shift=np.inf)
+    both, b = _engine_run(sc, True)
+    assert not gate_only.relinearised
+    assert any(c == "moved" for _, c in both.relinearised)
+    eg, eb = errors(g.poses, g.gauge, truth), errors(b.poses, b.gauge, truth)
+    assert eg["rms_m"] > 2 * eb["rms_m"] and eg["inside95"] < 0.5
+    assert eb["inside95"] >= 0.85

@@ -69,14 +69,17 @@ class FilterRun:
 
     gauge: int                         # camera index fixed at the origin, yaw 0
     first_step: int
-    trajectory: np.ndarray             # (T, 4) filtered object state per step
+    trajectory: np.ndarray             # (T, 4) filtered object state per step (up to the last
+                                       # re-linearisation: the MAP's positions)
     accepted: np.ndarray               # (N,) bool per observation row: used by the filter
     initialised: np.ndarray            # (C,) bool: camera has a pose estimate
     step_time_s: np.ndarray            # (T,) wall time of each step's predict + updates
     backend: object = None
     reinitialised: list[int] = field(default_factory=list)
     inflations: int = 0                # fading-memory inflations forced by the gauge
-    relinearised: list[int] = field(default_factory=list)   # steps of re-linearisations
+    # re-linearisations: (step, cause), cause "gate" (a settled camera's rows failed the gate),
+    # "gauge" (the gauge's did) or "moved" (a settled camera left its linearisation point)
+    relinearised: list[tuple[int, str]] = field(default_factory=list)
 
     def poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Camera index -> ((x, y, yaw), cov (3, 3)) for every posed camera."""
@@ -126,7 +129,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     gauge_bad = inflations = 0
     bad_rows: list[list[int]] = [[] for _ in range(C)]   # the current rejection run's rows
     gauge_bad_rows: list[int] = []
-    relin_steps: list[int] = []
+    relin_steps: list[tuple[int, str]] = []
     ref_pose = np.full((C, 3), np.nan)   # a settled camera's pose where its rows were linearised
     last_relin = -10 ** 9
     # the gauge: the first row whose ray meets the object plane
@@ -141,7 +144,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     t0 = int(t[start])
     bounds = np.searchsorted(t, np.arange(T + 1))
 
-    def relinearise(step: int, r: int, run: list[int]) -> bool:
+    def relinearise(step: int, r: int, run: list[int], cause: str) -> bool:
         """Re-linearise at row r, the rejection run ``run`` (the closure) in the MAP's start;
         the engine's state is updated. True if it ran."""
         nonlocal last_relin, gauge_bad
@@ -152,7 +155,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
         ok = _relinearise(backend, models, obs, accepted, initialised, gauge, t0, step, r, traj,
                           run)
         if ok:
-            relin_steps.append(step)
+            relin_steps.append((step, cause))
             bad_run[:] = 0
             gauge_bad = 0
             ref_pose[:] = np.nan
@@ -179,7 +182,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                 gauge_bad += 1
                 gauge_bad_rows = (gauge_bad_rows if gauge_bad > 1 else []) + [r]
                 if (gauge_bad >= 2 and len(gauge_rows) > 1
-                        and relinearise(step, r, gauge_bad_rows)
+                        and relinearise(step, r, gauge_bad_rows, "gauge")
                         and accepted[r]):
                     gauge_rows.append(r)
                     continue
@@ -229,7 +232,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     bad_rows[c] = (bad_rows[c] if bad_run[c] > 1 else []) + [r]
                     last_bad_step[c] = step
                     if (bad_run[c] >= 2 and good_since_init[c] > 0 and _settled(backend, c)
-                            and relinearise(step, r, bad_rows[c]) and accepted[r]):
+                            and relinearise(step, r, bad_rows[c], "gate") and accepted[r]):
                         rows_since_init[c].append(r)
                         good_since_init[c] += 1
                         continue
@@ -264,7 +267,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
             moved = (np.linalg.norm(pose[:, :2] - ref_pose[:, :2], axis=1) > relinearise_shift
                      ) | (np.abs(wrap(pose[:, 2] - ref_pose[:, 2])) > relinearise_shift)
             if np.any(moved[np.isfinite(ref_pose[:, 0]) & np.isfinite(pose[:, 0])]):
-                relinearise(step, bounds[step + 1] - 1, [])
+                relinearise(step, bounds[step + 1] - 1, [], "moved")
             else:
                 ref_pose[:] = np.where(np.isnan(ref_pose), pose, ref_pose)
         traj[step] = backend.object_mean()
@@ -306,6 +309,9 @@ def _relinearise(backend: Backend, models: list[CameraModel], obs: Observations,
         return False
     backend.relinearise(state, posed)
     accepted[upto & mine] = state.used[upto & mine]
+    # the past as the MAP has it (the read-out trajectory, and a better start next time)
+    traj[t0:step, :2] = state.positions[:-1]
+    traj[t0:step, 2:] = np.diff(state.positions, axis=0)      # eq. 1: p_{t+1} = p_t + v_t
     return True
 
 

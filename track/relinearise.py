@@ -44,13 +44,15 @@ class LaplaceState:
     """The MAP's Gaussian over (object (x, y, vx, vy) (4), then (x, y, yaw) per camera of
     ``cams``, then the object's position 1..``lags`` steps ago, newest first).
 
-    mean (4 + 3k + 2 lags,), cov (same, same); ``used`` (N,) the rows of the MAP."""
+    mean (4 + 3k + 2 lags,), cov (same, same); ``used`` (N,) the rows of the MAP;
+    ``positions`` (steps, 2) its object positions from t0 to the current step."""
 
     cams: list[int]
     mean: np.ndarray
     cov: np.ndarray
     lags: int
     used: np.ndarray
+    positions: np.ndarray | None = None
 
     def camera(self, cam: int) -> np.ndarray:
         """(3,) indices of a camera's (x, y, yaw)."""
@@ -107,7 +109,8 @@ def laplace_state(obs: Observations, models: list[CameraModel], used: np.ndarray
     cov[2:4, 2:4] += np.eye(2) * obs.velocity_noise_std ** 2
     for c in range(len(cams)):
         mean[OBJECT_DIM + 3 * c + 2] = wrap(mean[OBJECT_DIM + 3 * c + 2])
-    return LaplaceState(list(cams), mean, 0.5 * (cov + cov.T), lags, w.used)
+    return LaplaceState(list(cams), mean, 0.5 * (cov + cov.T), lags, w.used,
+                        w.x[:2 * w.T].reshape(w.T, 2))
 
 
 def rebuild(mean: np.ndarray, cov: np.ndarray, cams: list[int], block_index, state: LaplaceState,
