@@ -169,3 +169,25 @@ def test_a_closure_the_gate_lets_through_needs_the_drift_trigger():
     eg, eb = errors(g.poses, g.gauge, truth), errors(b.poses, b.gauge, truth)
     assert eg["rms_m"] > 2 * eb["rms_m"] and eg["inside95"] < 0.5
     assert eb["inside95"] >= 0.85
+
+
+def test_cli_relinearises_by_default_and_not_when_asked(small_grid, tmp_path):
+    import json
+
+    from conftest import run_rig
+
+    from track.scenario import write_scenario
+
+    sc, truth = small_grid
+    scen = tmp_path / "scen"
+    write_scenario(scen, sc)
+    err = {}
+    for flag in ((), ("--no-relinearise",)):
+        out = tmp_path / f"poses{len(flag)}.json"
+        run_rig("slat", scen, "--out", out, "-q", *flag, check=True)
+        doc = json.loads(out.read_text())
+        poses = {n: (np.array([c["x"], c["y"], c["yaw"]]), np.array(c["cov"]))
+                 for n, c in doc["cameras"].items()}
+        err[flag] = errors(poses, doc["gauge"], truth)["rms_m"]
+        assert (doc["relinearised"] > 0) == (not flag)
+    assert err[()] < 0.05 < err[("--no-relinearise",)]
