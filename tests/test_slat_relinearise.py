@@ -191,3 +191,24 @@ def test_cli_relinearises_by_default_and_not_when_asked(small_grid, tmp_path):
         err[flag] = errors(poses, doc["gauge"], truth)["rms_m"]
         assert (doc["relinearised"] > 0) == (not flag)
     assert err[()] < 0.05 < err[("--no-relinearise",)]
+
+
+def test_a_diverging_map_leaves_the_filter_running(small_grid, monkeypatch, caplog):
+    """The fault: the MAP solve fails at every closure. The filter goes on with its own
+    Gaussian (the paper's filter, in effect), logs why, and poses every camera."""
+    import track.relinearise as rl
+    from drivers.errors import SolverError
+
+    def boom(*a, **k):
+        raise SolverError("batch MAP diverged")
+
+    sc, _ = small_grid
+    _, p = _engine_run(sc, False)
+    monkeypatch.setattr(rl, "solve_window", boom)
+    with caplog.at_level("WARNING", logger="track.engine"):
+        run, r = _engine_run(sc, True)
+    assert not run.relinearised
+    assert "re-linearisation skipped (batch MAP diverged)" in caplog.text
+    assert set(r.poses) == set(p.poses)
+    for n, (m, _) in p.poses.items():
+        np.testing.assert_allclose(r.poses[n][0], m, atol=1e-9)

@@ -29,6 +29,7 @@ closes instead of the map drifting free of its gauge.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -44,6 +45,8 @@ from track.relinearise import SETTLED_PHI_STD_RAD, laplace_state
 from track.rop import rop_to_absolute, uniform_phi_var, wrap
 
 __all__ = ["Backend", "FilterRun", "run_filter"]
+
+log = logging.getLogger(__name__)
 
 # phi after a first observation: the moment of a uniform mixture over this many phi_j (eq. 10)
 N_PHI_INIT = 360
@@ -303,9 +306,16 @@ def _relinearise(backend: Backend, models: list[CameraModel], obs: Observations,
     mine = np.isin(obs.cam, [*settled, gauge])
     start = accepted.copy()
     start[closure] = True
-    state = laplace_state(obs, models, start & upto & mine, step, t0, gauge, positions,
-                          settled, poses, lags=getattr(backend, "lags", 0), eligible=upto & mine)
-    if state is None:
+    try:
+        state = laplace_state(obs, models, start & upto & mine, step, t0, gauge, positions,
+                              settled, poses, lags=getattr(backend, "lags", 0),
+                              eligible=upto & mine)
+    except SolverError as exc:
+        # a MAP that diverges leaves the filter's own Gaussian in place: the online estimate
+        # is never worse for having tried
+        log.warning("step %d: re-linearisation skipped (%s)", step, exc)
+        return False
+    if state is None or not (np.all(np.isfinite(state.mean)) and np.all(np.isfinite(state.cov))):
         return False
     backend.relinearise(state, posed)
     accepted[upto & mine] = state.used[upto & mine]
