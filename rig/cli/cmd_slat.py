@@ -43,7 +43,8 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     p.add_argument("--lags", type=_lags, default=None, metavar="L",
                    help="with --method bk: past object positions kept in every clique "
                         "(default 16; 0 is the paper's BK: faster, over-confident when many "
-                        "cameras see the marker at once)")
+                        "cameras see the marker at once; where a dozen or more do, 64 keeps "
+                        "the ellipses honest at about 4x the time)")
     p.add_argument("--no-relinearise", action="store_true",
                    help="the paper's filter: each observation linearised once, never again "
                         "(faster; on long loops of cameras seen one at a time the chain "
