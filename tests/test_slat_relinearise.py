@@ -205,7 +205,7 @@ def test_a_diverging_map_leaves_the_filter_running(small_grid, monkeypatch, capl
     sc, _ = small_grid
     _, p = _engine_run(sc, False)
     monkeypatch.setattr(rl, "solve_window", boom)
-    with caplog.at_level("WARNING", logger="track.engine"):
+    with caplog.at_level("WARNING", logger="track.relinearise"):
         run, r = _engine_run(sc, True)
     assert not run.relinearised
     assert "re-linearisation skipped (batch MAP diverged)" in caplog.text

@@ -25,11 +25,15 @@ failing the gate (``reset_after`` in a row) means the filter has grown over-conf
 loop closing on accumulated drift, so the whole covariance is inflated (fading memory, by
 ``inflation`` at most ``max_inflations`` times) until the gauge's pixel passes, and the loop
 closes instead of the map drifting free of its gauge.
+
+With ``relinearise_velocity_std`` given, a loop closure first re-linearises the past
+(track.relinearise.LoopClosures): when a settled camera or the gauge fails the gate twice in a
+row, and when a settled camera has moved away from where its rows were linearised. Fading
+memory and resets then only act when that does not help.
 """
 
 from __future__ import annotations
 
-import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,12 +45,10 @@ from drivers.errors import SolverError
 from track.batch import Observations
 from track.hybrid import inverse_projection_uv
 from track.observation import CameraModel
-from track.relinearise import SETTLED_PHI_STD_RAD, laplace_state
-from track.rop import rop_to_absolute, uniform_phi_var, wrap
+from track.relinearise import LoopClosures
+from track.rop import uniform_phi_var
 
 __all__ = ["Backend", "FilterRun", "run_filter"]
-
-log = logging.getLogger(__name__)
 
 # phi after a first observation: the moment of a uniform mixture over this many phi_j (eq. 10)
 N_PHI_INIT = 360
@@ -132,9 +134,6 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     gauge_bad = inflations = 0
     bad_rows: list[list[int]] = [[] for _ in range(C)]   # the current rejection run's rows
     gauge_bad_rows: list[int] = []
-    relin_steps: list[tuple[int, str]] = []
-    ref_pose = np.full((C, 3), np.nan)   # a settled camera's pose where its rows were linearised
-    last_relin = -10 ** 9
     # the gauge: the first row whose ray meets the object plane
     gauge, start = -1, N
     for r in range(N):
@@ -147,22 +146,21 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     t0 = int(t[start])
     bounds = np.searchsorted(t, np.arange(T + 1))
 
+    closures = (None if relinearise_velocity_std is None else LoopClosures(
+        Observations(t, cam, uv, pixel_std, relinearise_velocity_std), models, backend, gauge,
+        t0, relinearise_every, relinearise_shift))
+
     def relinearise(step: int, r: int, run: list[int], cause: str) -> bool:
-        """Re-linearise at row r, the rejection run ``run`` (the closure) in the MAP's start;
-        the engine's state is updated. True if it ran."""
-        nonlocal last_relin, gauge_bad
-        if relinearise_velocity_std is None or step - last_relin < relinearise_every:
+        """Re-linearise at row r with the rejection run ``run`` (the closure); True if it
+        ran, and then every rejection run starts afresh."""
+        nonlocal gauge_bad
+        if closures is None or not closures.relinearise(step, r, run, cause, accepted,
+                                                        initialised, traj):
             return False
-        last_relin = step
-        obs = Observations(t, cam, uv, pixel_std, relinearise_velocity_std)
-        ok = _relinearise(backend, models, obs, accepted, initialised, gauge, t0, step, r, traj,
-                          run)
-        if ok:
-            relin_steps.append((step, cause))
-            bad_run[:] = 0
-            gauge_bad = 0
-            ref_pose[:] = np.nan
-        return ok
+        bad_run[:] = 0
+        gauge_bad = 0
+        return True
+
     for step in range(t0, T):
         tic = time.perf_counter()
         if step > t0:
@@ -221,7 +219,8 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                 ok = backend.update(c, o, gate_d2)
                 accepted[r] = ok
                 if ok:
-                    ref_pose[c] = np.nan
+                    if closures is not None:
+                        closures.observed(c)
                     rows_since_init[c].append(r)
                     good_since_init[c] += 1
                     bad_run[c] = 0
@@ -234,7 +233,8 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     bad_run[c] += 1
                     bad_rows[c] = (bad_rows[c] if bad_run[c] > 1 else []) + [r]
                     last_bad_step[c] = step
-                    if (bad_run[c] >= 2 and good_since_init[c] > 0 and _settled(backend, c)
+                    if (bad_run[c] >= 2 and good_since_init[c] > 0 and closures is not None
+                            and closures.settled(c)
                             and relinearise(step, r, bad_rows[c], "gate") and accepted[r]):
                         rows_since_init[c].append(r)
                         good_since_init[c] += 1
@@ -262,17 +262,10 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
             good_since_init[c] = bad_since_init[c] = bad_run[c] = 0
             rows_since_init[c] = [r]
             init_step[c] = step
-        if relinearise_velocity_std is not None and step - last_relin >= relinearise_every:
-            pose = np.full((C, 3), np.nan)
-            for c in np.flatnonzero(initialised):
-                if c != gauge and _settled(backend, int(c)):
-                    pose[c] = rop_to_absolute(backend.camera_block(int(c))[0])
-            moved = (np.linalg.norm(pose[:, :2] - ref_pose[:, :2], axis=1) > relinearise_shift
-                     ) | (np.abs(wrap(pose[:, 2] - ref_pose[:, 2])) > relinearise_shift)
-            if np.any(moved[np.isfinite(ref_pose[:, 0]) & np.isfinite(pose[:, 0])]):
-                relinearise(step, bounds[step + 1] - 1, [], "moved")
-            else:
-                ref_pose[:] = np.where(np.isnan(ref_pose), pose, ref_pose)
+        if closures is not None and closures.check_moved(step, bounds[step + 1] - 1, accepted,
+                                                         initialised, traj):
+            bad_run[:] = 0
+            gauge_bad = 0
         traj[step] = backend.object_mean()
         times[step] = time.perf_counter() - tic
         if progress is not None:
@@ -281,48 +274,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     if not np.all(np.isfinite(traj)):
         raise SolverError("the filter diverged (non-finite object estimate)")
     return FilterRun(gauge, t0, traj, accepted, initialised, times, backend, reinit, inflations,
-                     relin_steps)
-
-
-def _settled(backend: Backend, c: int) -> bool:
-    """A camera whose yaw is narrow enough for the MAP's (x, y, yaw) (track.relinearise)."""
-    _, P = backend.camera_block(c)
-    return bool(P.shape[0] == 5 and P[4, 4] <= SETTLED_PHI_STD_RAD ** 2)
-
-
-def _relinearise(backend: Backend, models: list[CameraModel], obs: Observations,
-                 accepted: np.ndarray, initialised: np.ndarray, gauge: int, t0: int, step: int,
-                 r: int, traj: np.ndarray, closure: list[int]) -> bool:
-    """The MAP of rows 0..r replaces the backend's Gaussian; ``accepted`` takes the MAP's gate
-    for the settled cameras' and the gauge's rows. The MAP starts from the accepted rows and
-    the ``closure`` rows (which the filter's gate refused: without them the MAP would only
-    re-solve the drifted chain, and its own gate would refuse them at that optimum too)."""
-    posed = [int(c) for c in np.flatnonzero(initialised) if c != gauge]
-    settled = [c for c in posed if _settled(backend, c)]
-    poses = np.array([backend.camera_absolute(c)[0] for c in settled]).reshape(-1, 3)
-    positions = traj[t0:step + 1, :2].copy()
-    positions[-1] = backend.object_mean()[:2]
-    upto = np.arange(obs.t.size) <= r
-    mine = np.isin(obs.cam, [*settled, gauge])
-    start = accepted.copy()
-    start[closure] = True
-    try:
-        state = laplace_state(obs, models, start & upto & mine, step, t0, gauge, positions,
-                              settled, poses, lags=getattr(backend, "lags", 0),
-                              eligible=upto & mine)
-    except SolverError as exc:
-        # a MAP that diverges leaves the filter's own Gaussian in place: the online estimate
-        # is never worse for having tried
-        log.warning("step %d: re-linearisation skipped (%s)", step, exc)
-        return False
-    if state is None or not (np.all(np.isfinite(state.mean)) and np.all(np.isfinite(state.cov))):
-        return False
-    backend.relinearise(state, posed)
-    accepted[upto & mine] = state.used[upto & mine]
-    # the past as the MAP has it (the read-out trajectory, and a better start next time)
-    traj[t0:step, :2] = state.positions[:-1]
-    traj[t0:step, 2:] = np.diff(state.positions, axis=0)      # eq. 1: p_{t+1} = p_t + v_t
-    return True
+                     closures.steps if closures is not None else [])
 
 
 def _place_object(backend: Backend, model: CameraModel, obs: np.ndarray, pixel_std: float

@@ -23,16 +23,20 @@ the object state (:func:`rebuild`).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.errors import SolverError
 from track.batch import Observations, solve_window
 from track.motion import OBJECT_DIM
 from track.observation import CameraModel
-from track.rop import ROP_DIM, wrap
+from track.rop import ROP_DIM, rop_to_absolute, wrap
 
-__all__ = ["SETTLED_PHI_STD_RAD", "LaplaceState", "laplace_state", "rebuild"]
+__all__ = ["SETTLED_PHI_STD_RAD", "LaplaceState", "LoopClosures", "laplace_state", "rebuild"]
+
+log = logging.getLogger(__name__)
 
 # A camera joins the MAP once its yaw sd is below this (the ROP re-anchoring threshold,
 # track.rop.reanchor): a wider yaw is a ring or an arc, which (x, y, yaw) cannot hold.
@@ -161,3 +165,97 @@ def rebuild(mean: np.ndarray, cov: np.ndarray, cams: list[int], block_index, sta
         cov[np.ix_(yi, dst)] = C_yz
         cov[np.ix_(dst, yi)] = C_yz.T
         cov[np.ix_(yi, yi)] = K @ P_new[:OBJECT_DIM, :OBJECT_DIM] @ K.T + S
+
+
+class LoopClosures:
+    """When to re-linearise an online filter's past, and doing it (the engine's helper).
+
+    The triggers (at most once per ``every`` steps; 0.1 and 10 are iSAM2's defaults):
+
+    * :meth:`check_moved`, once per step: a settled camera has moved more than ``shift``
+      (metres, or radians of yaw) since its own last observation or the last
+      re-linearisation. Its rows were linearised at a pose it has left, moved by evidence
+      elsewhere, which is what a loop closure does to a chain;
+    * :meth:`relinearise` called by the engine when a settled camera's (or the gauge's) pixels
+      fail the gate twice in a row, with those rows as the ``closure``.
+
+    ``backend`` is the engine's filter (track.engine.Backend); ``steps`` lists what ran as
+    (step, cause).
+    """
+
+    def __init__(self, obs: Observations, models: list[CameraModel], backend, gauge: int,
+                 t0: int, every: int = 10, shift: float = 0.1):
+        self.obs, self.models, self.backend = obs, models, backend
+        self.gauge, self.t0, self.every, self.shift = gauge, t0, every, shift
+        self.steps: list[tuple[int, str]] = []
+        self._last = -10 ** 9
+        # a settled camera's pose where its rows were linearised
+        self._ref = np.full((len(models), 3), np.nan)
+
+    def settled(self, c: int) -> bool:
+        """A camera whose yaw is narrow enough for the MAP's (x, y, yaw)."""
+        _, P = self.backend.camera_block(c)
+        return bool(P.shape[0] == ROP_DIM and P[4, 4] <= SETTLED_PHI_STD_RAD ** 2)
+
+    def observed(self, c: int) -> None:
+        """Camera c's new row was linearised where it is now."""
+        self._ref[c] = np.nan
+
+    def check_moved(self, step: int, r: int, accepted: np.ndarray, initialised: np.ndarray,
+                    traj: np.ndarray) -> bool:
+        """End of a step whose last row is r: re-linearise if a settled camera has moved."""
+        if step - self._last < self.every:
+            return False
+        pose = np.full(self._ref.shape, np.nan)
+        for c in np.flatnonzero(initialised):
+            if c != self.gauge and self.settled(int(c)):
+                pose[c] = rop_to_absolute(self.backend.camera_block(int(c))[0])
+        moved = (np.linalg.norm(pose[:, :2] - self._ref[:, :2], axis=1) > self.shift) | (
+            np.abs(wrap(pose[:, 2] - self._ref[:, 2])) > self.shift)
+        if np.any(moved[np.isfinite(self._ref[:, 0]) & np.isfinite(pose[:, 0])]):
+            return self.relinearise(step, r, [], "moved", accepted, initialised, traj)
+        self._ref[:] = np.where(np.isnan(self._ref), pose, self._ref)
+        return False
+
+    def relinearise(self, step: int, r: int, closure: list[int], cause: str,
+                    accepted: np.ndarray, initialised: np.ndarray, traj: np.ndarray) -> bool:
+        """The MAP of rows 0..r replaces the backend's Gaussian, in place; True if it ran.
+
+        ``accepted`` (N,) takes the MAP's gate for the settled cameras' and the gauge's rows,
+        ``traj`` (T, 4) the MAP's positions up to this step. The MAP starts from the accepted
+        rows and the ``closure`` rows (which the filter's gate refused: without them the MAP
+        would only re-solve the drifted chain, and its own gate would refuse them at that
+        optimum too)."""
+        if step - self._last < self.every:
+            return False
+        self._last = step
+        b, t0 = self.backend, self.t0
+        posed = [int(c) for c in np.flatnonzero(initialised) if c != self.gauge]
+        settled = [c for c in posed if self.settled(c)]
+        poses = np.array([b.camera_absolute(c)[0] for c in settled]).reshape(-1, 3)
+        positions = traj[t0:step + 1, :2].copy()
+        positions[-1] = b.object_mean()[:2]
+        upto = np.arange(self.obs.t.size) <= r
+        mine = np.isin(self.obs.cam, [*settled, self.gauge])
+        start = accepted.copy()
+        start[closure] = True
+        try:
+            state = laplace_state(self.obs, self.models, start & upto & mine, step, t0,
+                                  self.gauge, positions, settled, poses,
+                                  lags=getattr(b, "lags", 0), eligible=upto & mine)
+        except SolverError as exc:
+            # a MAP that diverges leaves the filter's own Gaussian in place: the online
+            # estimate is never worse for having tried
+            log.warning("step %d: re-linearisation skipped (%s)", step, exc)
+            return False
+        if state is None or not (np.all(np.isfinite(state.mean))
+                                 and np.all(np.isfinite(state.cov))):
+            return False
+        b.relinearise(state, posed)
+        accepted[upto & mine] = state.used[upto & mine]
+        # the past as the MAP has it (the read-out trajectory, and a better start next time)
+        traj[t0:step, :2] = state.positions[:-1]
+        traj[t0:step, 2:] = np.diff(state.positions, axis=0)   # eq. 1: p_{t+1} = p_t + v_t
+        self.steps.append((step, cause))
+        self._ref[:] = np.nan
+        return True
