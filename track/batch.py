@@ -55,6 +55,8 @@ class MapWindow:
     T: int
     cams: list[int]
     lu: object
+    cost: float            # 0.5 |r|^2 at x over the used rows and the motion prior
+    observations: int      # rows in that cost
 
     def position_index(self, step: int) -> np.ndarray:
         """(2,) indices of the object's position at ``step`` in x."""
@@ -89,9 +91,9 @@ def solve_window(obs, models, used: np.ndarray, x0: np.ndarray, t0: int, t1: int
     x, used = _solve_gated(obs, models, used, x0, t0, t1, T, col, cams, gauge, gate_d2,
                            max_iter, eligible)
     rows = np.flatnonzero(used & np.isin(obs.cam, [*cams, gauge]))
-    _, J = _residuals_jacobian(obs, models, rows, x, t0, T, col, gauge, len(cams))
+    r, J = _residuals_jacobian(obs, models, rows, x, t0, T, col, gauge, len(cams))
     H = (J.T @ J).tocsc() + 1e-9 * speye(J.shape[1], format="csc")
-    return MapWindow(x, used, t0, T, list(cams), splu(H))
+    return MapWindow(x, used, t0, T, list(cams), splu(H), float(0.5 * r @ r), rows.size)
 
 
 def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_iter: int = 50):
@@ -121,11 +123,8 @@ def batch_map(sc: Scenario, start, gate_prob: float = 0.999, max_iter: int = 50)
     traj[t0:t1 + 1] = x[:2 * T].reshape(T, 2)
     traj[:t0] = traj[t0]
     traj[t1 + 1:] = traj[t1]
-    rows = np.flatnonzero(used & np.isin(sc.cam, [*cams, gauge]))
-    r, _ = _residuals_jacobian(sc, models, rows, x, t0, T, {c: k for k, c in enumerate(cams)},
-                               gauge, len(cams))
     return SlatResult("batch", poses, traj, names[gauge], used, None, None,
-                      {"cost": float(0.5 * r @ r), "observations": int(rows.size)})
+                      {"cost": w.cost, "observations": w.observations})
 
 
 def _unpack(x, T, col, gauge, cam_idx):

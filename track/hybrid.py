@@ -29,7 +29,7 @@ from track.observation import CameraModel
 
 __all__ = [
     "LocalUpdate", "ekf_update", "hybrid_update", "inverse_projection_uv", "phi_grid",
-    "sigma_points", "unscented_update",
+    "psd_pinv", "sigma_points", "unscented_update",
 ]
 
 Obs = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -57,6 +57,14 @@ def eigh_sym(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         from scipy.linalg import eigh
 
         return eigh(S, driver="evr")
+
+
+def psd_pinv(A: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+    """Pseudo-inverse of a symmetric PSD matrix: exact copies (m = M at a first observation)
+    make local covariances singular, and their null space must be ignored, not inverted."""
+    lam, V = eigh_sym(A)
+    keep = lam > rtol * max(lam.max(), 1e-300)
+    return (V[:, keep] / lam[keep]) @ V[:, keep].T
 
 
 def _sqrt_psd(cov: np.ndarray) -> np.ndarray:

@@ -14,7 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from track.hybrid import LocalUpdate, eigh_sym, ekf_update, hybrid_update, unscented_update
+from track.hybrid import (
+    LocalUpdate,
+    ekf_update,
+    hybrid_update,
+    psd_pinv,
+    unscented_update,
+)
 from track.motion import OBJECT_DIM, predict_gaussian, process_noise
 from track.observation import CameraModel
 from track.relinearise import LaplaceState, rebuild
@@ -36,14 +42,6 @@ LINEARISATIONS = ("hybrid", "rop-ukf", "abs-ukf", "abs-ekf")
 OBJ_POS = np.array([0, 1])
 OBJ_STATE = np.arange(4)
 ABS_DIM = 3
-
-
-def psd_pinv(A: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
-    """Pseudo-inverse of a symmetric PSD matrix: exact copies (m = M at a first observation)
-    make local covariances singular, and their null space must be ignored, not inverted."""
-    lam, V = eigh_sym(A)
-    keep = lam > rtol * max(lam.max(), 1e-300)
-    return (V[:, keep] / lam[keep]) @ V[:, keep].T
 
 
 def conditional_update(mean: np.ndarray, cov: np.ndarray, a: np.ndarray, mean_a: np.ndarray,

@@ -30,6 +30,7 @@ import numpy as np
 
 from drivers.errors import SolverError
 from track.batch import Observations, solve_window
+from track.hybrid import psd_pinv
 from track.motion import OBJECT_DIM
 from track.observation import CameraModel
 from track.rop import ROP_DIM, rop_to_absolute, wrap
@@ -132,7 +133,7 @@ def rebuild(mean: np.ndarray, cov: np.ndarray, cams: list[int], block_index, sta
     young = [c for c in cams if c not in state.cams]
     yi = np.concatenate([block_index(c) for c in young]) if young else np.zeros(0, int)
     # the filter's p(young | M): y = mu_y + K (M - mu_M) + e, Cov(e) = S
-    K = cov[np.ix_(yi, obj)] @ np.linalg.pinv(cov[np.ix_(obj, obj)], rcond=1e-12)
+    K = cov[np.ix_(yi, obj)] @ psd_pinv(cov[np.ix_(obj, obj)])
     S = cov[np.ix_(yi, yi)] - K @ cov[np.ix_(obj, yi)]
     mu_y = mean[yi] + K @ (state.mean[:OBJECT_DIM] - mean[obj])
     # the new joint over (object, settled blocks, past positions) is a linear map of state
