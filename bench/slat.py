@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rig.viz_slat import plot_png
@@ -29,7 +31,8 @@ def _row(res, truth, seconds):
     return {"posed": len(res.poses), "rms_m": e["rms_m"], "rms_aligned_m": e["rms_aligned_m"],
             "rms_yaw_deg": e["rms_yaw_deg"], "inside95": e["inside95"], "seconds": seconds,
             "rejected_rows": int((~res.accepted).sum()),
-            "relinearised": int(res.info.get("relinearised", 0))}
+            "relinearised": int(res.info.get("relinearised", 0)),
+            "mean_d2": float(np.mean([v["d2"] for v in e["per_camera"].values()] or [0.0]))}
 
 
 def accuracy(layouts, out: Path, seeds=(0,)):
@@ -63,6 +66,50 @@ def accuracy(layouts, out: Path, seeds=(0,)):
             print(lay, seed, json.dumps(r), flush=True)
             (out / "accuracy.json").write_text(json.dumps(rows, indent=2))
     return rows
+
+
+def consistency(cases, draws: int, out: Path) -> dict:
+    """KF, BK and the batch MAP over ``draws`` fresh noise draws of each (layout, seed).
+
+    One draw's "inside 95 %" is a poor judge of an estimator: all cameras' errors hang on one
+    gauge chain, so they leave their ellipses together. Over draws, a consistent estimator has
+    mean d2 (squared Mahalanobis error per camera) near 2 and about 95 % inside on average.
+    """
+    res = {}
+    for case in cases:
+        lay, seed = case.split("/")
+        sc0, truth = synth.generate(lay, int(seed))
+        runs = []
+        for d in range(draws):
+            sc = synth.renoise(sc0, truth, 1000 + d)
+            kf = run_kf(sc)
+            r = {"draw": d, "kf": _row(kf, truth, 0.0), "bk3": _row(run_bk(sc, 3), truth, 0.0),
+                 "batch": _row(batch_map(sc, kf), truth, 0.0)}
+            runs.append(r)
+            print(case, d, json.dumps(r), flush=True)
+        summary = {}
+        for m in ("kf", "bk3", "batch"):
+            ins = np.array([r[m]["inside95"] for r in runs])
+            summary[m] = {"mean_inside95": float(ins.mean()),
+                          "draws_at_85": int((ins >= 0.85).sum()),
+                          "mean_d2": float(np.mean([r[m]["mean_d2"] for r in runs])),
+                          "rms_m": float(np.sqrt(np.mean([r[m]["rms_m"] ** 2 for r in runs])))}
+        res[case] = {"draws": draws, "runs": runs, "summary": summary}
+        (out / "consistency.json").write_text(json.dumps(res, indent=2))
+    return res
+
+
+def consistency_markdown(res: dict) -> str:
+    """One line per (scenario, estimator): the averages over the noise draws."""
+    lines = ["| scenario | estimator | draws with >= 85 % inside | mean in 95 % | mean d2 "
+             "(2 = consistent) | RMS over draws (m) |", "|---|---|---|---|---|---|"]
+    names = {"kf": "KF", "bk3": "BK K=3", "batch": "batch MAP"}
+    for case, r in res.items():
+        for m, s in r["summary"].items():
+            lines.append(f"| {case} | {names[m]} | {s['draws_at_85']} / {r['draws']} "
+                         f"| {100 * s['mean_inside95']:.0f} % | {s['mean_d2']:.2f} "
+                         f"| {s['rms_m']:.4f} |")
+    return "\n".join(lines) + "\n"
 
 
 def accuracy_markdown(rows: dict) -> str:
@@ -252,7 +299,11 @@ def main() -> None:
                     help="scenario seeds for the accuracy table (default 0 1 2)")
     ap.add_argument("--layouts", nargs="+",
                     default=["corridor", "grid", "mixed", "tower", "random"])
-    ap.add_argument("--only", choices=("accuracy", "fig3", "timing"), nargs="+",
+    ap.add_argument("--draws", type=int, default=8,
+                    help="noise draws per scenario for --only consistency (default 8)")
+    ap.add_argument("--cases", nargs="+", default=["corridor/2", "mixed/0"],
+                    help="LAYOUT/SEED scenarios for --only consistency")
+    ap.add_argument("--only", choices=("accuracy", "consistency", "fig3", "timing"), nargs="+",
                     default=["accuracy", "fig3", "timing"], help="parts to run")
     args = ap.parse_args()
     out = Path(args.out)
@@ -263,6 +314,10 @@ def main() -> None:
                                    [0] if args.quick else args.seeds)
         (out / "accuracy.md").write_text(accuracy_markdown(res["accuracy"]))
         print(accuracy_markdown(res["accuracy"]))
+    if "consistency" in args.only:
+        res["consistency"] = consistency(args.cases, args.draws, out)
+        (out / "consistency.md").write_text(consistency_markdown(res["consistency"]))
+        print(consistency_markdown(res["consistency"]))
     if "fig3" in args.only:
         res["fig3"] = fig3(out)
     if "timing" in args.only:

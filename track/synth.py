@@ -21,7 +21,8 @@ import numpy as np
 from track.observation import camera_model
 from track.scenario import Scenario, ScenarioCamera
 
-__all__ = ["LAYOUTS", "corridor", "generate", "grid", "mixed_room", "random_room", "tower"]
+__all__ = ["LAYOUTS", "corridor", "generate", "grid", "mixed_room", "random_room", "renoise",
+           "tower"]
 
 
 def _cam(f: float, size=(640, 480), dist=(0, 0, 0, 0, 0), height=2.4, tilt_deg=35.0):
@@ -322,3 +323,30 @@ LAYOUTS: dict[str, Callable[..., tuple[Scenario, dict]]] = {
 def generate(layout: str, seed: int = 0) -> tuple[Scenario, dict]:
     """Scenario + truth for a named layout (:data:`LAYOUTS`)."""
     return LAYOUTS[layout](seed=seed)
+
+
+def renoise(sc: Scenario, truth: dict, seed: int) -> Scenario:
+    """The same scenario with the pixel noise drawn again (seed ``seed``).
+
+    Cameras, trajectory, which rows exist and the false detections stay as they are; every
+    true row becomes its exact projection plus fresh N(0, pixel_noise_std). Repeating a run
+    over such draws separates an estimator's consistency from the luck of one draw: the
+    errors of all cameras share one gauge chain, so a single draw's "inside 95 %" fraction
+    scatters widely even for the exact posterior (docs/benchmarks/slat.md, "Consistency").
+    """
+    rng = np.random.default_rng(seed)
+    traj = np.asarray(truth["trajectory"], float)
+    uv = sc.uv.copy()
+    true_row = np.ones(len(sc.t), bool)
+    true_row[np.asarray(truth["false_rows"], int)] = False
+    for ci, (n, c) in enumerate(sc.cameras.items()):
+        rows = np.flatnonzero(true_row & (sc.cam == ci))
+        if not rows.size:
+            continue
+        p = truth["cameras"][n]
+        m = camera_model(c.K, c.dist, c.image_size, c.height, c.tilt_rad, sc.object_height)
+        exact, _ = m.project(traj[sc.t[rows]],
+                             np.broadcast_to([p["x"], p["y"], p["yaw"]], (rows.size, 3)))
+        uv[rows] = exact + rng.normal(0, sc.pixel_noise_std, exact.shape)
+    return Scenario(sc.object_height, sc.pixel_noise_std, sc.velocity_noise_std, sc.cameras,
+                    sc.t.copy(), sc.cam.copy(), uv, dict(sc.extra, noise_seed=seed))
