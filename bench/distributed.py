@@ -180,7 +180,8 @@ def main() -> int:
         print(f"  ({part} saved)", flush=True)
 
     t0 = time.perf_counter()
-    central = run_bk(sc, clique_size=K, reanchor=False, lags=0)
+    central = run_bk(sc, clique_size=K, reanchor=False, lags=0, relinearise=False,
+                     cliques="chain")
     R["central"] = {"seconds": time.perf_counter() - t0,
                     **errors(central.poses, central.gauge, truth)}
     print(f"tower: {R['cameras']} cameras, {sc.steps} steps, {sc.t.size} observations; "
@@ -196,7 +197,8 @@ def main() -> int:
     R["partition"] = partition(sc, 20, 0.3)
     save("partition")
     print("2. Fig. 6b sweep (tower, one lap)", flush=True)
-    central_sweep = run_bk(sweep_sc, clique_size=K, reanchor=False, lags=0)
+    central_sweep = run_bk(sweep_sc, clique_size=K, reanchor=False, lags=0,
+                           relinearise=False, cliques="chain")
     R["sweep_central"] = errors(central_sweep.poses, central_sweep.gauge, sweep_truth)
     R["sweep"] = {f"{lo}:{E}": v for (lo, E), v in fig6b(
         sweep_sc, sweep_truth, central_sweep, [0.0, 0.1, 0.3, 0.5], epochs_list).items()}

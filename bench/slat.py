@@ -68,7 +68,7 @@ def accuracy(layouts, out: Path, seeds=(0,)):
     return rows
 
 
-def consistency(cases, draws: int, out: Path) -> dict:
+def consistency(cases, draws: int, out: Path, cliques=("tree",)) -> dict:
     """KF, BK and the batch MAP over ``draws`` fresh noise draws of each (layout, seed).
 
     One draw's "inside 95 %" is a poor judge of an estimator: all cameras' errors hang on one
@@ -83,12 +83,14 @@ def consistency(cases, draws: int, out: Path) -> dict:
         for d in range(draws):
             sc = synth.renoise(sc0, truth, 1000 + d)
             kf = run_kf(sc)
-            r = {"draw": d, "kf": _row(kf, truth, 0.0), "bk3": _row(run_bk(sc, 3), truth, 0.0),
-                 "batch": _row(batch_map(sc, kf), truth, 0.0)}
+            r = {"draw": d, "kf": _row(kf, truth, 0.0)}
+            for strategy in cliques:
+                r[f"bk3_{strategy}"] = _row(run_bk(sc, 3, cliques=strategy), truth, 0.0)
+            r["batch"] = _row(batch_map(sc, kf), truth, 0.0)
             runs.append(r)
             print(case, d, json.dumps(r), flush=True)
         summary = {}
-        for m in ("kf", "bk3", "batch"):
+        for m in [k for k in runs[0] if k != "draw"]:
             ins = np.array([r[m]["inside95"] for r in runs])
             summary[m] = {"mean_inside95": float(ins.mean()),
                           "draws_at_85": int((ins >= 0.85).sum()),
@@ -103,10 +105,11 @@ def consistency_markdown(res: dict) -> str:
     """One line per (scenario, estimator): the averages over the noise draws."""
     lines = ["| scenario | estimator | draws with >= 85 % inside | mean in 95 % | mean d2 "
              "(2 = consistent) | RMS over draws (m) |", "|---|---|---|---|---|---|"]
-    names = {"kf": "KF", "bk3": "BK K=3", "batch": "batch MAP"}
+    names = {"kf": "KF", "batch": "batch MAP"}
     for case, r in res.items():
         for m, s in r["summary"].items():
-            lines.append(f"| {case} | {names[m]} | {s['draws_at_85']} / {r['draws']} "
+            name = names.get(m) or f"BK K=3, {m.split('_', 1)[1]} cliques"
+            lines.append(f"| {case} | {name} | {s['draws_at_85']} / {r['draws']} "
                          f"| {100 * s['mean_inside95']:.0f} % | {s['mean_d2']:.2f} "
                          f"| {s['rms_m']:.4f} |")
     return "\n".join(lines) + "\n"
@@ -228,23 +231,27 @@ def timing(sizes, out: Path, steps: int = 300):
     run the same first ``steps`` steps. Per step the wall time is split into the linearisation
     (fixed per observation) and the rest, which is O(state^2) for the KF (Joseph carry-over to
     the whole covariance) and O(cliques) for BK (one message per tree edge per observation,
-    prediction/roll-up per clique), for the paper's BK and for BK with ``track.bk.LAGS`` past
-    object positions in every clique (larger cliques, the same linear growth)."""
+    prediction/roll-up per clique), for the paper's BK (chain cliques) and for run_bk's BK
+    (``track.bk.LAGS`` past object positions in every clique, :data:`track.slat.CLIQUES`
+    cliques: larger cliques, the same linear growth)."""
     from track.bk import LAGS, BKFilter
     from track.kf import JointKF
     from track.observation import models_from_scenario
-    from track.slat import junction_tree_for
+    from track.slat import CLIQUES, junction_tree_for
 
     rows = []
     for n in sizes:
         sc, sub = synth.timing_grid(n, steps)
         models = models_from_scenario(sub)
         tree = junction_tree_for(sc, 3, gauge=int(sub.cam[0]))
+        tree_lags = junction_tree_for(sc, 3, gauge=int(sub.cam[0]), strategy=CLIQUES)
         kf = JointKF(models, sub.pixel_noise_std, sub.velocity_noise_std)
         bk = BKFilter(models, tree, sub.pixel_noise_std, sub.velocity_noise_std)
-        bk_lags = BKFilter(models, tree, sub.pixel_noise_std, sub.velocity_noise_std, lags=LAGS)
+        bk_lags = BKFilter(models, tree_lags, sub.pixel_noise_std, sub.velocity_noise_std,
+                           lags=LAGS)
         row = {"cameras": len(sc.cameras), "kf_state_dim": int(kf.mean.size),
-               "bk_cliques": len(tree.cliques), "bk_cameras": len(tree.cameras()),
+               "bk_cliques": len(tree.cliques), "bk_lags_cliques": len(tree_lags.cliques),
+               "bk_lags_strategy": CLIQUES, "bk_cameras": len(tree.cameras()),
                "bk_lags": LAGS, "kf": _timed_run(sub, kf, models),
                "bk3": _timed_run(sub, bk, models), "bk3_lags": _timed_run(sub, bk_lags, models)}
         # the flat names older summaries read
@@ -257,7 +264,7 @@ def timing(sizes, out: Path, steps: int = 300):
                                       [r["kf"]["rest_ms_per_obs"] for r in big]),
            "bk_rest_exponent": _slope([r["bk_cliques"] for r in big],
                                       [r["bk3"]["rest_ms_per_obs"] for r in big]),
-           "bk_lags_rest_exponent": _slope([r["bk_cliques"] for r in big],
+           "bk_lags_rest_exponent": _slope([r["bk_lags_cliques"] for r in big],
                                            [r["bk3_lags"]["rest_ms_per_obs"] for r in big]),
            "fit_over_cameras": [r["cameras"] for r in big]}
     print("timing fit", json.dumps(fit), flush=True)
@@ -269,7 +276,7 @@ def timing(sizes, out: Path, steps: int = 300):
     c = [r["cameras"] for r in rows]
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
     for key, label, mk, col in (("kf", "joint KF", "o", "C0"), ("bk3", "BK, K=3", "s", "C1"),
-                                ("bk3_lags", f"BK, K=3, {LAGS} lags", "^", "C2")):
+                                ("bk3_lags", f"BK, K=3, {LAGS} lags, {CLIQUES}", "^", "C2")):
         ax0.plot(c, [r[key]["ms_per_step"] for r in rows], mk + "-", color=col,
                  label=f"{label}: total")
         ax0.plot(c, [r[key]["lin_ms_per_step"] for r in rows], mk + ":", color=col,
@@ -303,6 +310,8 @@ def main() -> None:
                     help="noise draws per scenario for --only consistency (default 8)")
     ap.add_argument("--cases", nargs="+", default=["corridor/2", "mixed/0"],
                     help="LAYOUT/SEED scenarios for --only consistency")
+    ap.add_argument("--cliques", nargs="+", choices=("chain", "tree"), default=["tree"],
+                    help="BK clique strategies for --only consistency (default tree)")
     ap.add_argument("--only", choices=("accuracy", "consistency", "fig3", "timing"), nargs="+",
                     default=["accuracy", "fig3", "timing"], help="parts to run")
     args = ap.parse_args()
@@ -315,7 +324,7 @@ def main() -> None:
         (out / "accuracy.md").write_text(accuracy_markdown(res["accuracy"]))
         print(accuracy_markdown(res["accuracy"]))
     if "consistency" in args.only:
-        res["consistency"] = consistency(args.cases, args.draws, out)
+        res["consistency"] = consistency(args.cases, args.draws, out, args.cliques)
         (out / "consistency.md").write_text(consistency_markdown(res["consistency"]))
         print(consistency_markdown(res["consistency"]))
     if "fig3" in args.only:

@@ -41,8 +41,8 @@ def bk_structure(sc: Scenario, clique_size: int
                  ) -> tuple[list[list[str]], list[tuple[int, int]]]:
     """The centralised BK filter's cliques (camera names) and junction tree edges.
 
-    ``track.slat.junction_tree_for``, exactly as ``run_bk`` uses it: the gauge carries no state
-    and is in no clique; M is in every clique.
+    ``track.slat.junction_tree_for`` with the paper's "chain" cliques (``run_bk(...,
+    cliques="chain")``): the gauge carries no state and is in no clique; M is in every clique.
     """
     from track.slat import junction_tree_for
 

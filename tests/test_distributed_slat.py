@@ -34,9 +34,10 @@ def test_same_cliques_as_the_centralised_filter(small):
 @pytest.mark.parametrize("loss", [0.0, 0.3])
 def test_matches_centralised_bk_within_a_centimetre(small, loss, tmp_path):
     # the distributed nodes keep each camera's first ROP anchor (their evidence factors live on
-    # fixed variables) and never re-linearise, so they are compared with the centralised BK
-    # that does the same
-    central = run_bk(small, clique_size=2, reanchor=False, lags=0, relinearise=False)
+    # fixed variables), never re-linearise and use the paper's chain cliques, so they are
+    # compared with the centralised BK that does the same
+    central = run_bk(small, clique_size=2, reanchor=False, lags=0, relinearise=False,
+                     cliques="chain")
     out = tmp_path / "poses.json"
     doc = run_distributed(small, loss=loss, epochs=12, clique_size=2, mode="inprocess",
                           out=out, progress=False)

@@ -147,8 +147,9 @@ def test_camera_seen_once_is_a_ring(tmp_path):
     assert (tmp_path / "ring.png").stat().st_size > 1000
 
 
-def test_cli_bk_lags(tmp_path):
-    """``--lags`` reaches BK (0: the paper's BK) and is refused for the other methods."""
+def test_cli_bk_lags_and_cliques(tmp_path):
+    """``--lags`` (0: the paper's BK) and ``--cliques`` reach BK and are refused for the
+    other methods."""
     import dataclasses
 
     sc, _ = small_tower()
@@ -157,17 +158,22 @@ def test_cli_bk_lags(tmp_path):
     scen = tmp_path / "scen"
     write_scenario(scen, short)
     docs = {}
-    for lags in ("0", "4"):
-        out = tmp_path / f"bk{lags}.json"
-        run_rig("slat", scen, "--out", out, "--method", "bk", "--lags", lags, "-q", check=True)
-        docs[lags] = json.loads(out.read_text())
-        assert docs[lags]["bk_lags"] == int(lags)
-        assert set(docs[lags]["cameras"]) == {sc.camera_names[c] for c in set(short.cam.tolist())}
-    # the lags change the estimate (they keep couplings the paper's roll-up drops)
-    a, b = (np.array([[c["x"], c["y"]] for c in d["cameras"].values()]) for d in docs.values())
-    assert np.abs(a - b).max() > 1e-6
+    for lags, cliques in (("0", "chain"), ("4", "chain"), ("4", "tree")):
+        out = tmp_path / f"bk{lags}{cliques}.json"
+        run_rig("slat", scen, "--out", out, "--method", "bk", "--lags", lags,
+                "--cliques", cliques, "-q", check=True)
+        d = docs[lags, cliques] = json.loads(out.read_text())
+        assert d["bk_lags"] == int(lags) and d["bk_cliques"] == cliques
+        assert set(d["cameras"]) == {sc.camera_names[c] for c in set(short.cam.tolist())}
+    # the lags and the cliques change the estimate (the lags keep couplings the paper's
+    # roll-up drops; other cliques drop other couplings)
+    xy = {k: np.array([[c["x"], c["y"]] for c in d["cameras"].values()]) for k, d in docs.items()}
+    assert np.abs(xy["0", "chain"] - xy["4", "chain"]).max() > 1e-6
+    assert np.abs(xy["4", "tree"] - xy["4", "chain"]).max() > 1e-6
     for bad, what in ((("--method", "bk", "--lags", "-1"), ">= 0"),
-                      (("--lags", "2"), "--method bk only")):
+                      (("--lags", "2"), "--method bk only"),
+                      (("--cliques", "tree"), "--method bk only"),
+                      (("--method", "bk", "--cliques", "ring"), "invalid choice")):
         p = run_rig("slat", scen, "--out", tmp_path / "x.json", *bad)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and what in p.stderr, p.stderr
     assert not (tmp_path / "x.json").exists()

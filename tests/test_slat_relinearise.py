@@ -120,8 +120,12 @@ def test_relinearising_at_loop_closures_brings_the_kf_to_the_batch(small_grid):
 
 
 def test_bk_relinearises_like_the_kf(small_grid):
+    # The chain cliques: this checks the re-linearisation, not the cliques. On this one draw
+    # the default tree cliques land at 1.73x the batch (100 % inside); over nine draws of
+    # such grids the two strategies average the same ratio, 1.12 (docs/benchmarks/slat.md,
+    # "Cliques").
     sc, truth = small_grid
-    bk = run_bk(sc, clique_size=3)
+    bk = run_bk(sc, clique_size=3, cliques="chain")
     batch = batch_map(sc, bk)
     e, eb = errors(bk.poses, bk.gauge, truth), errors(batch.poses, batch.gauge, truth)
     assert bk.run.relinearised

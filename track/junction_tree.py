@@ -12,9 +12,13 @@ the camera that watches the object most with the first one, gives each camera a 
 clique of camera i is i with its K-1 nearest ancestors, and clique(i) is joined to
 clique(parent(i)). A camera then appears exactly in the cliques of itself and of its
 descendants within K-1 generations, a connected subtree: the running intersection property
-holds by construction (checked by :meth:`JunctionTree.check`). Measured (docs/benchmarks/
-slat_bk.md) it is the better choice where many cameras watch the object at once (the mixed
-room) and much the worse in the corridor and the overhead grid, so "chain" stays the default.
+holds by construction (checked by :meth:`JunctionTree.check`). For the paper's BK (no lags,
+never re-linearised) it is the better choice where many cameras watch the object at once (the
+mixed room) and much the worse in the corridor and the overhead grid (docs/benchmarks/
+slat_bk.md), so "chain" is this function's default and the distributed filter's. With the
+lags and the re-linearisation of :func:`track.slat.run_bk` the tree is level with the chain
+there and keeps BK's ellipses honest in the mixed room, so run_bk uses it
+(:data:`track.slat.CLIQUES`; docs/benchmarks/slat.md, "Cliques").
 "blocks" (disjoint groups, separators holding M only) is the structure of BK's conservative
 roll-up.
 

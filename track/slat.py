@@ -24,6 +24,11 @@ from track.scenario import Scenario
 __all__ = ["METHODS", "SlatResult", "run_bk", "run_kf", "solve"]
 
 METHODS = ("kf", "bk", "batch")
+# BK's junction tree strategy (track.junction_tree.build_junction_tree) for run_bk: the
+# co-observation tree. Over 6-8 noise draws (docs/benchmarks/slat.md, "Cliques") it keeps
+# 88-90 % of the mixed room's cameras inside their 95 % ellipses where "chain" keeps 73-76 %,
+# and is level with it on the corridor, grid, tower and random rooms.
+CLIQUES = "tree"
 
 
 @dataclass
@@ -91,39 +96,47 @@ def run_kf(sc: Scenario, linearisation: str = "hybrid",
     return _result("kf", sc, run, linearisation=linearisation, relinearised=len(run.relinearised))
 
 
-def junction_tree_for(sc: Scenario, clique_size: int, gauge: int | None = None) -> JunctionTree:
+def junction_tree_for(sc: Scenario, clique_size: int, gauge: int | None = None,
+                      strategy: str = "chain") -> JunctionTree:
     """The BK junction tree of a scenario: co-observation topology, the gauge camera (default:
-    the first observing camera) as root and stateless."""
+    the first observing camera) as root and stateless; ``strategy`` as in
+    :func:`track.junction_tree.build_junction_tree`."""
     g = int(sc.cam[np.argmin(sc.t)]) if gauge is None else gauge
-    return build_junction_tree(sc.t, sc.cam, len(sc.cameras), clique_size, root=g, exclude=(g,))
+    return build_junction_tree(sc.t, sc.cam, len(sc.cameras), clique_size, root=g, exclude=(g,),
+                               strategy=strategy)
 
 
 def run_bk(sc: Scenario, clique_size: int = 3,
            progress: Callable[[int, int], None] | None = None,
-           reanchor: bool = True, lags: int = LAGS, relinearise: bool = True) -> SlatResult:
+           reanchor: bool = True, lags: int = LAGS, relinearise: bool = True,
+           cliques: str = CLIQUES) -> SlatResult:
     """Centralised BK with cliques of ``clique_size`` cameras; per-camera marginals out.
 
     ``lags``: past object positions kept in every clique (:data:`track.bk.LAGS`; 0 is the
     paper's BK). ``reanchor=False, lags=0`` is what the distributed filter (whose evidence
-    factors live on fixed variables) runs. ``relinearise``: as in :func:`run_kf`."""
+    factors live on fixed variables) runs. ``relinearise``: as in :func:`run_kf`.
+    ``cliques``: the junction tree's strategy (:data:`CLIQUES`, or "chain", the paper's BK's
+    and the distributed filter's)."""
     models = models_from_scenario(sc)
-    tree = junction_tree_for(sc, clique_size)
+    tree = junction_tree_for(sc, clique_size, strategy=cliques)
     bk = BKFilter(models, tree, sc.pixel_noise_std, sc.velocity_noise_std, reanchor_rop=reanchor,
                   lags=lags)
     run = run_filter(sc.t, sc.cam, sc.uv, models, bk, sc.pixel_noise_std, steps=sc.steps,
                      progress=progress,
                      relinearise_velocity_std=sc.velocity_noise_std if relinearise else None)
     return _result("bk", sc, run, clique_size=clique_size, cliques=len(tree.cliques), lags=lags,
+                   strategy=cliques,
                    messages=bk.messages, relinearised=len(run.relinearised))
 
 
 def solve(sc: Scenario, method: str = "kf", clique_size: int = 3,
           progress: Callable[[int, int], None] | None = None, lags: int = LAGS,
-          relinearise: bool = True) -> SlatResult:
+          relinearise: bool = True, cliques: str = CLIQUES) -> SlatResult:
     if method == "kf":
         return run_kf(sc, progress=progress, relinearise=relinearise)
     if method == "bk":
-        return run_bk(sc, clique_size, progress=progress, lags=lags, relinearise=relinearise)
+        return run_bk(sc, clique_size, progress=progress, lags=lags, relinearise=relinearise,
+                      cliques=cliques)
     if method == "batch":
         from track.batch import batch_map
 

@@ -43,8 +43,13 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     p.add_argument("--lags", type=_lags, default=None, metavar="L",
                    help="with --method bk: past object positions kept in every clique "
                         "(default 16; 0 is the paper's BK: faster, over-confident when many "
-                        "cameras see the marker at once; where a dozen or more do, 64 keeps "
-                        "the ellipses honest at about 4x the time)")
+                        "cameras see the marker at once; more lags cost time per step and "
+                        "help a little where a dozen or more do)")
+    p.add_argument("--cliques", choices=("chain", "tree"), default=None,
+                   help="with --method bk: how cameras are grouped into cliques: 'tree' hangs "
+                        "each camera under the one it sees the marker with most (co-"
+                        "observation spanning tree), 'chain' slides a window along the order "
+                        "in which the marker first reaches them (default: tree)")
     p.add_argument("--no-relinearise", action="store_true",
                    help="the paper's filter: each observation linearised once, never again "
                         "(faster; on long loops of cameras seen one at a time the chain "
@@ -105,15 +110,17 @@ def run(args: argparse.Namespace) -> int:
              f"distributed SLAT over {len(result.get('cameras', {}))} nodes; wrote {args.out}")
         return 0
     from track.bk import LAGS
-    from track.slat import solve
+    from track.slat import CLIQUES, solve
     from track.stopping import status
 
-    if args.lags is not None and args.method != "bk":
-        raise UsageError(f"--lags applies to --method bk only, got --method {args.method}")
+    for opt, val in (("--lags", args.lags), ("--cliques", args.cliques)):
+        if val is not None and args.method != "bk":
+            raise UsageError(f"{opt} applies to --method bk only, got --method {args.method}")
     lags = LAGS if args.lags is None else args.lags
+    cliques = CLIQUES if args.cliques is None else args.cliques
     with _bar(f"slat {args.method}", scenario.steps) as cb:
         res = solve(scenario, args.method, args.clique_size, progress=cb, lags=lags,
-                    relinearise=not args.no_relinearise)
+                    relinearise=not args.no_relinearise, cliques=cliques)
     st = status(res.poses, scenario.camera_names, max_radius_m=args.stop_radius)
     todo = [s.name for s in st if not s.done]
     write_result(args.out, res.pose_json(), res.trajectory, method=args.method,
@@ -121,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
                  still_need_marker=todo,
                  **({"relinearised": int(res.info["relinearised"])}
                     if "relinearised" in res.info else {}),
-                 **({"bk_lags": lags} if args.method == "bk" else {}))
+                 **({"bk_lags": lags, "bk_cliques": cliques} if args.method == "bk" else {}))
     if args.plot:
         from rig.viz_slat import plot_png
 
