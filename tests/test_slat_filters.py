@@ -173,6 +173,8 @@ def test_cli_bk_lags_and_cliques(tmp_path):
     for bad, what in ((("--method", "bk", "--lags", "-1"), ">= 0"),
                       (("--lags", "2"), "--method bk only"),
                       (("--cliques", "tree"), "--method bk only"),
+                      (("--method", "bk", "--distributed", "--cliques", "tree"),
+                       "got --method bk --distributed"),
                       (("--method", "bk", "--cliques", "ring"), "invalid choice")):
         p = run_rig("slat", scen, "--out", tmp_path / "x.json", *bad)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and what in p.stderr, p.stderr

@@ -17,7 +17,8 @@ never re-linearised) it is the better choice where many cameras watch the object
 mixed room) and much the worse in the corridor and the overhead grid (docs/benchmarks/
 slat_bk.md), so "chain" is this function's default and the distributed filter's. With the
 lags and the re-linearisation of :func:`track.slat.run_bk` the tree is level with the chain
-there and keeps BK's ellipses honest in the mixed room, so run_bk uses it
+there and keeps more of BK's ellipses honest in the mixed room (88-90 % inside over noise
+draws, against 73-76 %), so run_bk uses it
 (:data:`track.slat.CLIQUES`; docs/benchmarks/slat.md, "Cliques").
 "blocks" (disjoint groups, separators holding M only) is the structure of BK's conservative
 roll-up.

@@ -100,6 +100,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.loss < 1.0:
         raise UsageError(f"--loss: expected a probability in [0, 1), got {args.loss}")
+    for opt, val in (("--lags", args.lags), ("--cliques", args.cliques)):
+        if val is not None and (args.method != "bk" or args.distributed):
+            raise UsageError(f"{opt} applies to --method bk only (the distributed filter runs "
+                             f"the paper's BK), got --method {args.method}"
+                             + (" --distributed" if args.distributed else ""))
     scenario = read_scenario(args.scenario)
     if args.distributed:
         from rig.distributed import run_distributed
@@ -113,9 +118,6 @@ def run(args: argparse.Namespace) -> int:
     from track.slat import CLIQUES, solve
     from track.stopping import status
 
-    for opt, val in (("--lags", args.lags), ("--cliques", args.cliques)):
-        if val is not None and args.method != "bk":
-            raise UsageError(f"{opt} applies to --method bk only, got --method {args.method}")
     lags = LAGS if args.lags is None else args.lags
     cliques = CLIQUES if args.cliques is None else args.cliques
     with _bar(f"slat {args.method}", scenario.steps) as cb:
