@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from track.observation import camera_model
+from track.observation import camera_model, models_from_scenario
 from track.scenario import Scenario, ScenarioCamera
 
 __all__ = ["LAYOUTS", "corridor", "generate", "grid", "mixed_room", "random_room", "renoise",
@@ -339,12 +339,11 @@ def renoise(sc: Scenario, truth: dict, seed: int) -> Scenario:
     uv = sc.uv.copy()
     true_row = np.ones(len(sc.t), bool)
     true_row[np.asarray(truth["false_rows"], int)] = False
-    for ci, (n, c) in enumerate(sc.cameras.items()):
+    for ci, (n, m) in enumerate(zip(sc.camera_names, models_from_scenario(sc))):
         rows = np.flatnonzero(true_row & (sc.cam == ci))
         if not rows.size:
             continue
         p = truth["cameras"][n]
-        m = camera_model(c.K, c.dist, c.image_size, c.height, c.tilt_rad, sc.object_height)
         exact, _ = m.project(traj[sc.t[rows]],
                              np.broadcast_to([p["x"], p["y"], p["yaw"]], (rows.size, 3)))
         uv[rows] = exact + rng.normal(0, sc.pixel_noise_std, exact.shape)
