@@ -162,6 +162,23 @@ def test_a_closure_the_gate_refuses_is_readmitted_by_the_map(small_grid):
     assert errors(r.poses, r.gauge, truth)["rms_m"] < 0.05
 
 
+@pytest.mark.parametrize("seed, cause", [(0, "gate"), (8, "gauge")])
+def test_a_closure_within_the_cool_down_runs_before_a_reset_or_fading_memory(seed, cause):
+    """The fault (the grid, seed 1, noise draw 1001: docs/benchmarks/slat.md): a loop closes a
+    few steps after another re-linearisation, inside the cool-down. Held back, the closing
+    cameras were reset, or (the gauge's pixels) the whole covariance inflated, and the chain
+    stayed bent. A cool-down longer than the walk makes the second closure such a one: it
+    must still run, once its rejections would reset or inflate (held back, these two runs
+    inflated 2 and 3 times and ended 0.195 and 0.172 m off)."""
+    sc, truth = grid(seed=seed, rows=3, cols=6)
+    run, r = _engine_run(sc, True, relinearise_shift=np.inf, relinearise_every=10 ** 6)
+    assert [c for _, c in run.relinearised][1:] == [cause]
+    assert run.inflations == 0
+    assert (~run.accepted).sum() <= 1
+    e = errors(r.poses, r.gauge, truth)
+    assert e["rms_m"] < 0.05 and e["inside95"] >= 0.85
+
+
 def test_a_closure_the_gate_lets_through_needs_the_drift_trigger():
     """Seed 3: the loop closes inside the gate, so only the cameras' drift from where their
     rows were linearised shows it."""

@@ -29,7 +29,8 @@ closes instead of the map drifting free of its gauge.
 With ``relinearise_velocity_std`` given, a loop closure first re-linearises the past
 (track.relinearise.LoopClosures): when a settled camera or the gauge fails the gate twice in a
 row, and when a settled camera has moved away from where its rows were linearised. Fading
-memory and resets then only act when that does not help.
+memory and resets then only act when that does not help: a run of rejections that has grown
+to one is re-linearised first even within the re-linearisation's cool-down.
 """
 
 from __future__ import annotations
@@ -150,15 +151,19 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
         Observations(t, cam, uv, pixel_std, relinearise_velocity_std), models, backend, gauge,
         t0, relinearise_every, relinearise_shift))
 
-    def relinearise(step: int, r: int, run: list[int], cause: str) -> bool:
+    def relinearise(step: int, r: int, run: list[int], cause: str, force: bool) -> bool:
         """Re-linearise at row r with the rejection run ``run`` (the closure); True if it
-        ran, and then every rejection run starts afresh."""
+        ran, and then every rejection run starts afresh. ``force``: past the cool-down, for
+        a run about to end in a reset or fading memory, which lose what the MAP keeps; if
+        the MAP refuses row r too, its run is kept and the reset or fading memory goes on."""
         nonlocal gauge_bad
         if closures is None or not closures.relinearise(step, r, run, cause, accepted,
-                                                        initialised, traj):
+                                                        initialised, traj, force):
             return False
+        c = int(cam[r])
+        held = (bad_run[c], gauge_bad) if force and not accepted[r] else (0, 0)
         bad_run[:] = 0
-        gauge_bad = 0
+        bad_run[c], gauge_bad = held
         return True
 
     for step in range(t0, T):
@@ -183,7 +188,8 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                 gauge_bad += 1
                 gauge_bad_rows = (gauge_bad_rows if gauge_bad > 1 else []) + [r]
                 if (gauge_bad >= 2 and len(gauge_rows) > 1
-                        and relinearise(step, r, gauge_bad_rows, "gauge")
+                        and relinearise(step, r, gauge_bad_rows, "gauge",
+                                       gauge_bad >= reset_after)
                         and accepted[r]):
                     gauge_rows.append(r)
                     continue
@@ -235,7 +241,8 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                     last_bad_step[c] = step
                     if (bad_run[c] >= 2 and good_since_init[c] > 0 and closures is not None
                             and closures.settled(c)
-                            and relinearise(step, r, bad_rows[c], "gate") and accepted[r]):
+                            and relinearise(step, r, bad_rows[c], "gate", bad_run[c] >= reset_after)
+                            and accepted[r]):
                         rows_since_init[c].append(r)
                         good_since_init[c] += 1
                         continue

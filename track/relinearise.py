@@ -178,7 +178,9 @@ class LoopClosures:
       re-linearisation. Its rows were linearised at a pose it has left, moved by evidence
       elsewhere, which is what a loop closure does to a chain;
     * :meth:`relinearise` called by the engine when a settled camera's (or the gauge's) pixels
-      fail the gate twice in a row, with those rows as the ``closure``.
+      fail the gate twice in a row, with those rows as the ``closure``; forced past the
+      cool-down when the run of rejections has grown to a reset or fading memory (a closure
+      held back then cost the grid, seed 1, noise draw 1001, a reset chain and 16.9 m).
 
     ``backend`` is the engine's filter (track.engine.Backend); ``steps`` lists what ran as
     (step, cause).
@@ -219,15 +221,17 @@ class LoopClosures:
         return False
 
     def relinearise(self, step: int, r: int, closure: list[int], cause: str,
-                    accepted: np.ndarray, initialised: np.ndarray, traj: np.ndarray) -> bool:
+                    accepted: np.ndarray, initialised: np.ndarray, traj: np.ndarray,
+                    force: bool = False) -> bool:
         """The MAP of rows 0..r replaces the backend's Gaussian, in place; True if it ran.
+        ``force`` runs it within the cool-down.
 
         ``accepted`` (N,) takes the MAP's gate for the settled cameras' and the gauge's rows,
         ``traj`` (T, 4) the MAP's positions up to this step. The MAP starts from the accepted
         rows and the ``closure`` rows (which the filter's gate refused: without them the MAP
         would only re-solve the drifted chain, and its own gate would refuse them at that
         optimum too)."""
-        if step - self._last < self.every:
+        if not force and step - self._last < self.every:
             return False
         self._last = step
         b, t0 = self.backend, self.t0
