@@ -23,7 +23,6 @@ import io
 import json
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -138,8 +137,7 @@ def partition(sc, epochs, loss):
 def _first_steps(sc, truth, n):
     if n is None:
         return sc, truth
-    keep = sc.t < n
-    return replace(sc, t=sc.t[keep], cam=sc.cam[keep], uv=sc.uv[keep]), truth
+    return sc.first_steps(n), truth
 
 
 def _png(fig) -> bytes:

@@ -9,6 +9,7 @@ Writes OUT/results.json, OUT/*.png and prints a Markdown summary (docs/benchmark
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -68,12 +69,15 @@ def accuracy(layouts, out: Path, seeds=(0,)):
     return rows
 
 
-def consistency(cases, draws: int, out: Path, cliques=("tree",)) -> dict:
+def consistency(cases, draws: int, out: Path, cliques=("tree",),
+                until: int | None = None, velocity_scale: float = 1.0) -> dict:
     """KF, BK and the batch MAP over ``draws`` fresh noise draws of each (layout, seed).
 
     One draw's "inside 95 %" is a poor judge of an estimator: all cameras' errors hang on one
     gauge chain, so they leave their ellipses together. Over draws, a consistent estimator has
     mean d2 (squared Mahalanobis error per camera) near 2 and about 95 % inside on average.
+    ``until``: only the rows before that step, i.e. the estimates a live run shows then;
+    ``velocity_scale``: every estimator's eq. 1 noise is the scenario's times this.
     """
     res = {}
     for case in cases:
@@ -82,6 +86,10 @@ def consistency(cases, draws: int, out: Path, cliques=("tree",)) -> dict:
         runs = []
         for d in range(draws):
             sc = synth.renoise(sc0, truth, 1000 + d)
+            if until is not None:
+                sc = sc.first_steps(until)
+            sc = dataclasses.replace(sc, velocity_noise_std=sc.velocity_noise_std
+                                     * velocity_scale)
             kf = run_kf(sc)
             r = {"draw": d, "kf": _row(kf, truth, 0.0)}
             for strategy in cliques:
@@ -96,7 +104,8 @@ def consistency(cases, draws: int, out: Path, cliques=("tree",)) -> dict:
                           "draws_at_85": int((ins >= 0.85).sum()),
                           "mean_d2": float(np.mean([r[m]["mean_d2"] for r in runs])),
                           "rms_m": float(np.sqrt(np.mean([r[m]["rms_m"] ** 2 for r in runs])))}
-        res[case] = {"draws": draws, "runs": runs, "summary": summary}
+        res[case] = {"draws": draws, "until": until, "velocity_scale": velocity_scale,
+                     "runs": runs, "summary": summary}
         (out / "consistency.json").write_text(json.dumps(res, indent=2))
     return res
 
@@ -107,9 +116,12 @@ def consistency_markdown(res: dict) -> str:
              "(2 = consistent) | RMS over draws (m) |", "|---|---|---|---|---|---|"]
     names = {"kf": "KF", "batch": "batch MAP"}
     for case, r in res.items():
+        label = case if r.get("until") is None else f"{case}, steps < {r['until']}"
+        if r.get("velocity_scale", 1.0) != 1.0:
+            label += f", velocity noise x{r['velocity_scale']:g}"
         for m, s in r["summary"].items():
             name = names.get(m) or f"BK K=3, {m.split('_', 1)[1]} cliques"
-            lines.append(f"| {case} | {name} | {s['draws_at_85']} / {r['draws']} "
+            lines.append(f"| {label} | {name} | {s['draws_at_85']} / {r['draws']} "
                          f"| {100 * s['mean_inside95']:.0f} % | {s['mean_d2']:.2f} "
                          f"| {s['rms_m']:.4f} |")
     return "\n".join(lines) + "\n"
@@ -312,9 +324,19 @@ def main() -> None:
                     help="LAYOUT/SEED scenarios for --only consistency")
     ap.add_argument("--cliques", nargs="+", choices=("chain", "tree"), default=["tree"],
                     help="BK clique strategies for --only consistency (default tree)")
+    ap.add_argument("--until", type=int, metavar="STEP",
+                    help="--only consistency on the rows before STEP: the estimates a live "
+                         "run shows at that step (default: the whole walk)")
+    ap.add_argument("--velocity-scale", type=float, default=1.0, metavar="F",
+                    help="--only consistency with eq. 1's velocity noise F times the "
+                         "scenario's, in every estimator (default 1)")
     ap.add_argument("--only", choices=("accuracy", "consistency", "fig3", "timing"), nargs="+",
                     default=["accuracy", "fig3", "timing"], help="parts to run")
     args = ap.parse_args()
+    if args.until is not None and args.until < 2:
+        ap.error(f"--until: expected a step of at least 2, got {args.until}")
+    if not args.velocity_scale > 0:
+        ap.error(f"--velocity-scale: expected a positive factor, got {args.velocity_scale}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = {}
@@ -324,7 +346,8 @@ def main() -> None:
         (out / "accuracy.md").write_text(accuracy_markdown(res["accuracy"]))
         print(accuracy_markdown(res["accuracy"]))
     if "consistency" in args.only:
-        res["consistency"] = consistency(args.cases, args.draws, out, args.cliques)
+        res["consistency"] = consistency(args.cases, args.draws, out, args.cliques,
+                                             args.until, args.velocity_scale)
         (out / "consistency.md").write_text(consistency_markdown(res["consistency"]))
         print(consistency_markdown(res["consistency"]))
     if "fig3" in args.only:

@@ -97,11 +97,7 @@ def test_past_positions_are_exact_within_one_clique():
     """With every camera in one clique the past positions are exact copies and the roll-up
     marginalises the oldest exactly: the lags change nothing."""
     sc, _ = tower(seed=3, laps=1)
-    keep = sc.t < 120
-    from track.scenario import Scenario
-
-    sub = Scenario(sc.object_height, sc.pixel_noise_std, sc.velocity_noise_std, sc.cameras,
-                   sc.t[keep], sc.cam[keep], sc.uv[keep])
+    sub = sc.first_steps(120)
     models = models_from_scenario(sub)
     g = int(sub.cam[np.argmin(sub.t)])
     tree = build_junction_tree(sub.t, sub.cam, len(sub.cameras), len(sub.cameras), root=g,

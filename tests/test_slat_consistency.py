@@ -59,3 +59,14 @@ def test_batch_map_covariance_is_calibrated_over_noise_draws():
     d2 = np.array(d2)
     assert 1.6 < d2.mean() < 2.8, d2.mean()
     assert np.mean(d2 <= CHI2_2DOF_95) > 0.85, np.mean(d2 <= CHI2_2DOF_95)
+
+
+def test_first_steps_keeps_the_rows_a_live_run_has_seen():
+    sc, _ = small_tower()
+    cut = sc.first_steps(100)
+    keep = sc.t < 100
+    assert cut.steps == 100 and 0 < keep.sum() < len(sc.t)
+    np.testing.assert_array_equal(cut.t, sc.t[keep])
+    np.testing.assert_array_equal(cut.cam, sc.cam[keep])
+    np.testing.assert_array_equal(cut.uv, sc.uv[keep])
+    assert cut.cameras is sc.cameras and cut.velocity_noise_std == sc.velocity_noise_std

@@ -150,11 +150,8 @@ def test_camera_seen_once_is_a_ring(tmp_path):
 def test_cli_bk_lags_and_cliques(tmp_path):
     """``--lags`` (0: the paper's BK) and ``--cliques`` reach BK and are refused for the
     other methods."""
-    import dataclasses
-
     sc, _ = small_tower()
-    keep = sc.t < 120
-    short = dataclasses.replace(sc, t=sc.t[keep], cam=sc.cam[keep], uv=sc.uv[keep])
+    short = sc.first_steps(120)
     scen = tmp_path / "scen"
     write_scenario(scen, short)
     docs = {}

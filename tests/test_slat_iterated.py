@@ -11,8 +11,6 @@ nothing about phi; a wider span (``span_sd``, 5 by default) with no bin term kee
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from track import synth
@@ -98,8 +96,7 @@ def _grid_chain_yaw_z(hybrid_options: dict, steps: int = 200) -> np.ndarray:
     """|yaw error| / yaw sd of every camera along the grid's first row (seed 0) after the first
     ``steps`` steps: a chain of overhead cameras with gaps between their views."""
     sc, truth = synth.grid(seed=0)
-    keep = sc.t < steps
-    sc = dataclasses.replace(sc, t=sc.t[keep], cam=sc.cam[keep], uv=sc.uv[keep])
+    sc = sc.first_steps(steps)
     models = models_from_scenario(sc)
     kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std,
                  hybrid_options=hybrid_options)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +54,12 @@ class Scenario:
     @property
     def steps(self) -> int:
         return int(self.t.max()) + 1 if self.t.size else 0
+
+    def first_steps(self, n: int) -> Scenario:
+        """The rows of steps 0..n-1: what a live run has seen after n steps (the filters are
+        causal, so their estimate there is this scenario's final one)."""
+        keep = self.t < n
+        return replace(self, t=self.t[keep], cam=self.cam[keep], uv=self.uv[keep])
 
 
 def read_scenario(folder: str | Path) -> Scenario:

@@ -205,10 +205,7 @@ def timing_grid(n_cameras: int, steps: int, seed: int = 1) -> tuple[Scenario, Sc
     cut to its first ``steps`` time steps (the part that is timed)."""
     cols = max(n_cameras // 5, 2)
     sc, _ = grid(seed=seed, rows=n_cameras // cols, cols=cols)
-    keep = sc.t < steps
-    sub = Scenario(sc.object_height, sc.pixel_noise_std, sc.velocity_noise_std, sc.cameras,
-                   sc.t[keep], sc.cam[keep], sc.uv[keep])
-    return sc, sub
+    return sc, sc.first_steps(steps)
 
 
 def _wander(rng, lo, hi, n_wp: int, margin: float = 1.0) -> np.ndarray:
