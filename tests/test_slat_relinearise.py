@@ -179,6 +179,37 @@ def test_a_closure_within_the_cool_down_runs_before_a_reset_or_fading_memory(see
     assert e["rms_m"] < 0.05 and e["inside95"] >= 0.85
 
 
+def test_a_camera_fading_memory_widens_stays_in_the_map(small_grid):
+    """The fault: the whole covariance inflated 256-fold (fading memory at its limit) at step
+    300. Settled cameras whose yaw that widens past the threshold must stay in the MAP: out
+    of it, they failed the gate on their next pass and three were reset (0.036 m against
+    0.021 m); in it, the run ends where the unfaded one does."""
+    from track.engine import run_filter
+    from track.kf import JointKF
+    from track.slat import _result
+
+    class Faded(JointKF):
+        steps = 0
+
+        def predict(self) -> None:
+            super().predict()
+            self.steps += 1
+            if self.steps == 300:
+                self.cov *= 256.0
+
+    sc, truth = small_grid
+    models = _models(sc)
+    runs = {}
+    for cls in (JointKF, Faded):
+        kf = cls(models, sc.pixel_noise_std, sc.velocity_noise_std)
+        run = run_filter(sc.t, sc.cam, sc.uv, models, kf, sc.pixel_noise_std, steps=sc.steps,
+                         relinearise_velocity_std=sc.velocity_noise_std)
+        runs[cls] = run, errors(_result("kf", sc, run).poses, sc.camera_names[run.gauge], truth)
+    (plain, ep), (faded, ef) = runs[JointKF], runs[Faded]
+    assert faded.reinitialised == plain.reinitialised
+    assert ef["rms_m"] <= 1.1 * ep["rms_m"] and ef["inside95"] >= 0.85
+
+
 def test_a_closure_the_gate_lets_through_needs_the_drift_trigger():
     """Seed 3: the loop closes inside the gate, so only the cameras' drift from where their
     rows were linearised shows it."""

@@ -166,6 +166,15 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
         bad_run[c], gauge_bad = held
         return True
 
+    def restart(c: int, r: int) -> None:
+        """Camera c starts again from row r, with this step's first observations."""
+        backend.reset_camera(c)
+        initialised[c] = False
+        reinit.append(c)
+        firsts.append(r)
+        if closures is not None:
+            closures.forget(c)
+
     for step in range(t0, T):
         tic = time.perf_counter()
         if step > t0:
@@ -217,10 +226,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                 firsts.append(r)
             elif good_since_init[c] == 0 and step - init_step[c] > confirm_steps:
                 accepted[rows_since_init[c]] = False      # an unconfirmed start (see above)
-                backend.reset_camera(c)
-                initialised[c] = False
-                reinit.append(c)
-                firsts.append(r)
+                restart(c, r)
             else:
                 ok = backend.update(c, o, gate_d2)
                 accepted[r] = ok
@@ -251,10 +257,7 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
                         if good_since_init[c] == 0:
                             # a false start: its first detection is not evidence
                             accepted[rows_since_init[c]] = False
-                        backend.reset_camera(c)
-                        initialised[c] = False
-                        reinit.append(c)
-                        firsts.append(r)
+                        restart(c, r)
         # first observations last: they copy the object's (already conditioned) position
         for r in firsts:
             c = int(cam[r])

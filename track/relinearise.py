@@ -194,11 +194,22 @@ class LoopClosures:
         self._last = -10 ** 9
         # a settled camera's pose where its rows were linearised
         self._ref = np.full((len(models), 3), np.nan)
+        self._settled = np.zeros(len(models), bool)
 
     def settled(self, c: int) -> bool:
-        """A camera whose yaw is narrow enough for the MAP's (x, y, yaw)."""
-        _, P = self.backend.camera_block(c)
-        return bool(P.shape[0] == ROP_DIM and P[4, 4] <= SETTLED_PHI_STD_RAD ** 2)
+        """A camera whose yaw has been narrow enough for the MAP's (x, y, yaw) since it last
+        started. It stays settled when fading memory widens it again: its rows still fix its
+        pose, and out of the MAP it would keep a stale conditional until seen again (the
+        grid, seed 1, noise draw 1001, before the forced re-linearisation: 16.9 m)."""
+        if not self._settled[c]:
+            _, P = self.backend.camera_block(c)
+            self._settled[c] = P.shape[0] == ROP_DIM and P[4, 4] <= SETTLED_PHI_STD_RAD ** 2
+        return bool(self._settled[c])
+
+    def forget(self, c: int) -> None:
+        """Camera c starts again (a false start or a wrong mode): it has to settle anew."""
+        self._settled[c] = False
+        self._ref[c] = np.nan
 
     def observed(self, c: int) -> None:
         """Camera c's new row was linearised where it is now."""
