@@ -210,6 +210,20 @@ def test_a_camera_fading_memory_widens_stays_in_the_map(small_grid):
     assert ef["rms_m"] <= 1.1 * ep["rms_m"] and ef["inside95"] >= 0.85
 
 
+def test_a_camera_the_map_leaves_wide_is_young_again():
+    """The mixed room, seed 2, first 100 steps: the MAP of the 6-step window at the first
+    closure leaves a camera's yaw at 217 degrees sd. Kept in the later MAPs as settled (as
+    if fading memory had widened it), its (x, y, yaw) Gaussian means nothing: the KF ended
+    9.6 m off with 267 rows rejected. Judged again by the MAP's covariance it is young
+    again: 0.129 m, 18 rows rejected."""
+    from track.synth import generate
+
+    sc, truth = generate("mixed", 2)
+    kf = run_kf(sc.first_steps(100))
+    assert errors(kf.poses, kf.gauge, truth)["rms_m"] < 0.5
+    assert (~kf.accepted).sum() < 40
+
+
 def test_a_closure_the_gate_lets_through_needs_the_drift_trigger():
     """Seed 3: the loop closes inside the gate, so only the cameras' drift from where their
     rows were linearised shows it."""

@@ -198,9 +198,12 @@ class LoopClosures:
 
     def settled(self, c: int) -> bool:
         """A camera whose yaw has been narrow enough for the MAP's (x, y, yaw) since it last
-        started. It stays settled when fading memory widens it again: its rows still fix its
-        pose, and out of the MAP it would keep a stale conditional until seen again (the
-        grid, seed 1, noise draw 1001, before the forced re-linearisation: 16.9 m)."""
+        started or the last re-linearisation. It stays settled when fading memory widens it
+        again: its rows still fix its pose, and out of the MAP it would keep a stale
+        conditional until seen again (the grid, seed 1, noise draw 1001, before the forced
+        re-linearisation: 16.9 m). A re-linearisation judges it again by the MAP's
+        covariance (the mixed room, seed 2: the MAP of a 6-step window leaves a camera's yaw
+        at 217 degrees sd; kept in later MAPs it took the KF to 6.1 m)."""
         if not self._settled[c]:
             _, P = self.backend.camera_block(c)
             self._settled[c] = P.shape[0] == ROP_DIM and P[4, 4] <= SETTLED_PHI_STD_RAD ** 2
@@ -274,4 +277,7 @@ class LoopClosures:
         traj[t0:step, 2:] = np.diff(state.positions, axis=0)   # eq. 1: p_{t+1} = p_t + v_t
         self.steps.append((step, cause))
         self._ref[:] = np.nan
+        # the MAP's own covariance decides afresh: a camera its rows do not yet fix (a short
+        # window) is young again
+        self._settled[:] = False
         return True
