@@ -133,13 +133,13 @@ def test_bk_relinearises_like_the_kf(small_grid):
     assert e["inside95"] >= 0.85
 
 
-def _engine_run(sc, relinearise: bool, **kw):
+def _engine_run(sc, relinearise: bool, backend=None, **kw):
     from track.engine import run_filter
     from track.kf import JointKF
     from track.slat import _result
 
     models = _models(sc)
-    kf = JointKF(models, sc.pixel_noise_std, sc.velocity_noise_std)
+    kf = (backend or JointKF)(models, sc.pixel_noise_std, sc.velocity_noise_std)
     run = run_filter(sc.t, sc.cam, sc.uv, models, kf, sc.pixel_noise_std, steps=sc.steps,
                      relinearise_velocity_std=sc.velocity_noise_std if relinearise else None,
                      **kw)
@@ -184,9 +184,7 @@ def test_a_camera_fading_memory_widens_stays_in_the_map(small_grid):
     300. Settled cameras whose yaw that widens past the threshold must stay in the MAP: out
     of it, they failed the gate on their next pass and three were reset (0.036 m against
     0.021 m); in it, the run ends where the unfaded one does."""
-    from track.engine import run_filter
     from track.kf import JointKF
-    from track.slat import _result
 
     class Faded(JointKF):
         steps = 0
@@ -198,14 +196,8 @@ def test_a_camera_fading_memory_widens_stays_in_the_map(small_grid):
                 self.cov *= 256.0
 
     sc, truth = small_grid
-    models = _models(sc)
-    runs = {}
-    for cls in (JointKF, Faded):
-        kf = cls(models, sc.pixel_noise_std, sc.velocity_noise_std)
-        run = run_filter(sc.t, sc.cam, sc.uv, models, kf, sc.pixel_noise_std, steps=sc.steps,
-                         relinearise_velocity_std=sc.velocity_noise_std)
-        runs[cls] = run, errors(_result("kf", sc, run).poses, sc.camera_names[run.gauge], truth)
-    (plain, ep), (faded, ef) = runs[JointKF], runs[Faded]
+    (plain, p), (faded, f) = (_engine_run(sc, True, backend=b) for b in (JointKF, Faded))
+    ep, ef = errors(p.poses, p.gauge, truth), errors(f.poses, f.gauge, truth)
     assert faded.reinitialised == plain.reinitialised
     assert ef["rms_m"] <= 1.1 * ep["rms_m"] and ef["inside95"] >= 0.85
 
