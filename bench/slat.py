@@ -333,6 +333,13 @@ def main() -> None:
     ap.add_argument("--only", choices=("accuracy", "consistency", "fig3", "timing"), nargs="+",
                     default=["accuracy", "fig3", "timing"], help="parts to run")
     args = ap.parse_args()
+    if args.draws < 1:
+        ap.error(f"--draws: expected at least 1, got {args.draws}")
+    for case in args.cases:
+        lay, _, seed = case.partition("/")
+        if lay not in synth.LAYOUTS or not seed.isdigit():
+            ap.error(f"--cases: expected LAYOUT/SEED with LAYOUT one of "
+                     f"{', '.join(synth.LAYOUTS)}, got {case!r}")
     if args.until is not None and args.until < 2:
         ap.error(f"--until: expected a step of at least 2, got {args.until}")
     if not args.velocity_scale > 0:
