@@ -84,6 +84,8 @@ class TrackingConfig:
     clique_size: int = 3
     pixel_noise_std: float = 1.0       # detection noise (px)
     velocity_noise_std: float = 0.05   # std of the velocity change per step (m)
+    done_radius_m: float = 0.10        # a camera is known when its 95 % region is this small
+    stop_when_done: bool = False       # end the walk early once every camera is known
 
 
 @dataclass(frozen=True)
@@ -164,7 +166,7 @@ def _parse(doc: Mapping, p: Path, at: Where) -> RigConfig:
 def _tracking(t: Mapping, at: Where) -> TrackingConfig:
     d = TrackingConfig()
     _known(t, {"marker", "marker_height_m", "step_s", "steps", "method", "clique_size",
-               "pixel_noise_std", "velocity_noise_std"}, at)
+               "pixel_noise_std", "velocity_noise_std", "done_radius_m", "stop_when_done"}, at)
     marker = string(t.get("marker", d.marker), at / "marker")
     if not re.match(r"^\d+-\d+(:\d+(:\d+)?)?$", marker):
         raise (at / "marker").expected("an HSV hue range HLO-HHI[:SMIN[:VMIN]], e.g. '170-10'",
@@ -180,7 +182,11 @@ def _tracking(t: Mapping, at: Where) -> TrackingConfig:
         pixel_noise_std=number(t.get("pixel_noise_std", d.pixel_noise_std),
                                at / "pixel_noise_std", positive=True),
         velocity_noise_std=number(t.get("velocity_noise_std", d.velocity_noise_std),
-                                  at / "velocity_noise_std", positive=True))
+                                  at / "velocity_noise_std", positive=True),
+        done_radius_m=number(t.get("done_radius_m", d.done_radius_m), at / "done_radius_m",
+                             positive=True),
+        stop_when_done=boolean(t.get("stop_when_done", d.stop_when_done),
+                               at / "stop_when_done"))
 
 
 def _room(value: Any, at: Where) -> RoomConfig:

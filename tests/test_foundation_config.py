@@ -71,6 +71,10 @@ def test_good(tmp_path):
      "expected a device URL"),
     (("tilt_id = 2", "tilt_id = 1"), ":12: heads.h0.tilt_id", "other than pan_id"),
     (("max_deg = 90", "max_deg = -95"), ":13: heads.h0.pan.max_deg", "expected max_deg > min_deg"),
+    (('head = "h0"', 'head = "h0"\n\n[tracking]\nstop_when_done = "yes"'),
+     ":20: tracking.stop_when_done", "expected true or false"),
+    (('head = "h0"', 'head = "h0"\n\n[tracking]\ndone_radius_m = 0'),
+     ":20: tracking.done_radius_m", "expected a positive number"),
 ])
 def test_errors_name_line_and_field(tmp_path, edit, where, what):
     p = _write(tmp_path, GOOD.replace(*edit))

@@ -176,3 +176,34 @@ def test_densify_triangulates_matches_on_the_plane():
     assert len(pmap.xyz_world) > 400 and len(pmap.desc) == len(pmap.xyz_world)
     assert np.median(np.abs(pmap.xyz_world[:, 2])) < 0.002   # the texture lies on z = 0
     assert np.mean(np.abs(pmap.xyz_world[:, 2]) < 0.01) > 0.98
+
+
+def test_the_walk_ends_once_the_live_estimate_knows_every_camera(caplog):
+    """The SLAT stage's walk on the demo rig: the live KF tells the walker what is left and,
+    with tracking.stop_when_done, ends the walk at the first step every camera is known
+    (intrinsics from the world's truth here: the stage's own input in a run)."""
+    import logging
+    import types
+    from pathlib import Path
+
+    from rig.config import load_config
+    from rig.pipeline import stage_slat
+    from rig.pipeline.session import Session
+
+    cfg = load_config(Path(__file__).parents[1] / "rig" / "demo" / "sim-rig.toml")
+    cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking,
+                                                                stop_when_done=True))
+    with caplog.at_level(logging.INFO, logger="rig.pipeline"), Session(cfg) as s:
+        gt = s.world.ground_truth()["cameras"]
+        intr = {n: types.SimpleNamespace(K=np.array(g["K"]), dist=np.array(g["dist"]),
+                                         image_size=tuple(g["image_size"]))
+                for n, g in gt.items()}
+        cams = stage_slat._cameras(s, intr, list(s.cameras))
+        ts, _, _, info = stage_slat._observe(s, cams)
+    said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("SLAT, step")]
+    assert any("walk to cam" in m for m in said), said
+    assert said[-1].endswith("the walk can stop")
+    assert info["known_live"] == len(cams)
+    assert info["steps_walked"] < cfg.tracking.steps     # it did stop early
+    assert max(ts) < info["steps_walked"]
+    assert f"SLAT, step {info['steps_walked']}/" in said[-1]

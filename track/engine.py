@@ -31,6 +31,10 @@ With ``relinearise_velocity_std`` given, a loop closure first re-linearises the 
 row, and when a settled camera has moved away from where its rows were linearised. Fading
 memory and resets then only act when that does not help: a run of rejections that has grown
 to one is re-linearised first even within the re-linearisation's cool-down.
+
+:class:`OnlineFilter` is the loop one step at a time, for a live run that feeds detections as
+frames arrive and reads the poses between steps; :func:`run_filter` drives it over a recorded
+scenario's rows.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from track.observation import CameraModel
 from track.relinearise import LoopClosures
 from track.rop import uniform_phi_var
 
-__all__ = ["Backend", "FilterRun", "run_filter"]
+__all__ = ["Backend", "FilterRun", "OnlineFilter", "run_filter"]
 
 # phi after a first observation: the moment of a uniform mixture over this many phi_j (eq. 10)
 N_PHI_INIT = 360
@@ -89,13 +93,274 @@ class FilterRun:
 
     def poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Camera index -> ((x, y, yaw), cov (3, 3)) for every posed camera."""
-        out = {}
-        for c in np.flatnonzero(self.initialised):
+        return _poses(self.initialised, self.gauge, self.backend)
+
+
+class OnlineFilter:
+    """The online loop, one time step at a time (what a live run feeds as frames arrive).
+
+    ``step(cam, uv)`` takes one step's detections (camera indices (n,), pixels (n, 2)); the
+    first step is step 0. :meth:`poses` reads the current estimate at any time, :meth:`result`
+    what :func:`run_filter` returns. The parameters are :func:`run_filter`'s.
+    """
+
+    def __init__(self, models: list[CameraModel], backend: Backend, pixel_std: float,
+                 gate_prob: float = 0.999, reset_after: int = 4, inflation: float = 4.0,
+                 max_inflations: int = 4, confirm_steps: int = 5,
+                 relinearise_velocity_std: float | None = None,
+                 relinearise_every: int = 10, relinearise_shift: float = 0.1):
+        self.models, self.backend, self.pixel_std = models, backend, pixel_std
+        self.gate_d2 = float(-2.0 * np.log1p(-gate_prob))  # chi-square, 2 dof, gate_prob
+        self.reset_after, self.inflation = reset_after, inflation
+        self.max_inflations, self.confirm_steps = max_inflations, confirm_steps
+        self._relin = (relinearise_velocity_std, relinearise_every, relinearise_shift)
+        self.phi_var = uniform_phi_var(N_PHI_INIT)
+        C = len(models)
+        self.steps = 0                      # steps taken
+        self.rows = 0                       # observation rows taken
+        self._t = np.zeros(64, np.int64)
+        self._cam = np.zeros(64, np.int64)
+        self._uv = np.zeros((64, 2))
+        self._accepted = np.zeros(64, bool)
+        self._traj = np.full((64, 4), np.nan)
+        self._times = np.zeros(64)
+        self.initialised = np.zeros(C, bool)
+        self.good_since_init = np.zeros(C, int)
+        self.bad_since_init = np.zeros(C, int)
+        self.bad_run = np.zeros(C, int)
+        self.rows_since_init: list[list[int]] = [[] for _ in range(C)]
+        self.init_step = np.zeros(C, int)
+        self.last_bad_step = np.full(C, -10 ** 9)
+        self.reinit: list[int] = []
+        self.gauge_rows: list[int] = []     # accepted rows of the gauge camera
+        self.gauge_bad = self.inflations = 0
+        self.bad_rows: list[list[int]] = [[] for _ in range(C)]  # current rejection runs
+        self.gauge_bad_rows: list[int] = []
+        self.gauge, self.t0, self._start = -1, -1, 0
+        self.closures: LoopClosures | None = None
+        self._firsts: list[int] = []
+
+    # -- the growing record ---------------------------------------------------------------
+    @property
+    def accepted(self) -> np.ndarray:
+        """(rows,) bool: the rows the filter used (a view: the filter may still change it)."""
+        return self._accepted[:self.rows]
+
+    @property
+    def trajectory(self) -> np.ndarray:
+        """(steps, 4) the object's filtered state per step (NaN before the gauge saw it)."""
+        return self._traj[:self.steps]
+
+    def _append(self, step: int, cam: np.ndarray, uv: np.ndarray) -> range:
+        n = len(cam)
+        need = self.rows + n
+        if need > self._t.size:
+            cap = max(need, 2 * self._t.size)
+            self._t, self._cam = _grow(self._t, cap), _grow(self._cam, cap)
+            self._uv, self._accepted = _grow(self._uv, cap), _grow(self._accepted, cap)
+        if step >= self._traj.shape[0]:
+            self._traj = _grow(self._traj, 2 * self._traj.shape[0], np.nan)
+            self._times = _grow(self._times, 2 * self._times.size)
+        self._t[self.rows:need] = step
+        self._cam[self.rows:need] = cam
+        self._uv[self.rows:need] = uv
+        self._accepted[self.rows:need] = False
+        r0, self.rows = self.rows, need
+        if self.closures is not None:
+            self.closures.obs = self.observations()
+        return range(r0, need)
+
+    def observations(self) -> Observations:
+        """The rows taken so far (views: copy them to keep them past the next step)."""
+        n = self.rows
+        return Observations(self._t[:n], self._cam[:n], self._uv[:n], self.pixel_std,
+                            self._relin[0])
+
+    # -- one step ---------------------------------------------------------------------------
+    def step(self, cam, uv) -> None:
+        """Take the next time step's detections: cam (n,) camera indices, uv (n, 2) pixels."""
+        cam = np.asarray(cam, np.int64).reshape(-1)
+        uv = np.asarray(uv, float).reshape(-1, 2)
+        if cam.size != uv.shape[0]:
+            raise ValueError(f"step {self.steps}: {cam.size} cameras for {uv.shape[0]} pixels")
+        if cam.size and (cam.min() < 0 or cam.max() >= len(self.models)):
+            raise ValueError(f"step {self.steps}: camera index out of 0..{len(self.models) - 1}")
+        step = self.steps
+        rows = self._append(step, cam, uv)
+        self.steps += 1
+        if self.gauge < 0 and not self._find_gauge(step, rows):
+            return
+        tic = time.perf_counter()
+        if step > self.t0:
+            self.backend.predict()
+        self._firsts = []
+        for r in rows:
+            if r < self._start:
+                continue
+            c = int(self._cam[r])
             if c == self.gauge:
-                out[int(c)] = (np.zeros(3), np.zeros((3, 3)))
+                self._gauge_row(step, r)
+            elif not self.initialised[c]:
+                self._firsts.append(r)
             else:
-                out[int(c)] = self.backend.camera_absolute(int(c))
-        return out
+                self._camera_row(step, r)
+        # first observations last: they copy the object's (already conditioned) position
+        for r in self._firsts:
+            self._first_row(step, r)
+        cl = self.closures
+        if cl is not None and cl.check_moved(step, self.rows - 1, self.accepted,
+                                             self.initialised, self.trajectory):
+            self.bad_run[:] = 0
+            self.gauge_bad = 0
+        self._traj[step] = self.backend.object_mean()
+        self._times[step] = time.perf_counter() - tic
+
+    def _find_gauge(self, step: int, rows: range) -> bool:
+        """The gauge: the camera of the first row whose ray meets the object plane."""
+        for r in rows:
+            _, ok = self.models[self._cam[r]].ground_offset(self._uv[r][None])
+            if ok[0]:
+                self.gauge, self.t0, self._start = int(self._cam[r]), step, r
+                vel_std, every, shift = self._relin
+                if vel_std is not None:
+                    self.closures = LoopClosures(self.observations(), self.models,
+                                                 self.backend, self.gauge, step, every, shift)
+                return True
+        return False
+
+    def _relinearise(self, step: int, r: int, run: list[int], cause: str, force: bool) -> bool:
+        """Re-linearise at row r with the rejection run ``run`` (the closure); True if it
+        ran, and then every rejection run starts afresh. ``force``: past the cool-down, for
+        a run about to end in a reset or fading memory, which lose what the MAP keeps; if
+        the MAP refuses row r too, its run is kept and the reset or fading memory goes on."""
+        if self.closures is None or not self.closures.relinearise(
+                step, r, run, cause, self.accepted, self.initialised, self.trajectory, force):
+            return False
+        c = int(self._cam[r])
+        held = (self.bad_run[c], self.gauge_bad) if force and not self._accepted[r] else (0, 0)
+        self.bad_run[:] = 0
+        self.bad_run[c], self.gauge_bad = held
+        return True
+
+    def _restart(self, c: int, r: int) -> None:
+        """Camera c starts again from row r, with this step's first observations."""
+        self.backend.reset_camera(c)
+        self.initialised[c] = False
+        self.reinit.append(c)
+        self._firsts.append(r)
+        if self.closures is not None:
+            self.closures.forget(c)
+
+    def _gauge_row(self, step: int, r: int) -> None:
+        b, c, o, acc = self.backend, int(self._cam[r]), self._uv[r], self._accepted
+        if not self.initialised[c]:
+            _place_object(b, self.models[c], o, self.pixel_std)
+            self.initialised[c] = acc[r] = True
+            self.gauge_rows = [r]
+            return
+        acc[r] = b.update_known(self.models[c], o, self.gate_d2)
+        if acc[r]:
+            self.gauge_rows.append(r)
+            self.gauge_bad = 0
+            return
+        self.gauge_bad += 1
+        self.gauge_bad_rows = (self.gauge_bad_rows if self.gauge_bad > 1 else []) + [r]
+        if (self.gauge_bad >= 2 and len(self.gauge_rows) > 1
+                and self._relinearise(step, r, self.gauge_bad_rows, "gauge",
+                                      self.gauge_bad >= self.reset_after)
+                and acc[r]):
+            self.gauge_rows.append(r)
+            return
+        if len(self.gauge_rows) == 1 and self.gauge_bad >= 2:
+            # the gauge's first detection was false: place the object again from this one
+            # (cameras started from the false position fail their own gate and restart by the
+            # rule above)
+            acc[self.gauge_rows[0]] = False
+            _place_object(b, self.models[c], o, self.pixel_std)
+            acc[r] = True
+            self.gauge_rows, self.gauge_bad = [r], 0
+        elif self.gauge_bad >= self.reset_after:
+            # the gauge cannot be wrong for this long: the filter is over-confident (a loop
+            # closing on drift). Inflate the whole covariance (fading memory) until the
+            # gauge's pixel passes the gate, instead of losing the gauge.
+            for _ in range(self.max_inflations):
+                b.inflate(self.inflation)
+                self.inflations += 1
+                if b.update_known(self.models[c], o, self.gate_d2):
+                    acc[r] = True
+                    self.gauge_rows.append(r)
+                    break
+            self.gauge_bad = 0
+
+    def _camera_row(self, step: int, r: int) -> None:
+        c, acc = int(self._cam[r]), self._accepted
+        if self.good_since_init[c] == 0 and step - self.init_step[c] > self.confirm_steps:
+            acc[self.rows_since_init[c]] = False      # an unconfirmed start (see above)
+            self._restart(c, r)
+            return
+        ok = self.backend.update(c, self._uv[r], self.gate_d2)
+        acc[r] = ok
+        if ok:
+            if self.closures is not None:
+                self.closures.observed(c)
+            self.rows_since_init[c].append(r)
+            self.good_since_init[c] += 1
+            self.bad_run[c] = 0
+            return
+        self.bad_since_init[c] += 1
+        # rejections count as a run only while they come close together: isolated false
+        # detections scattered over the walk are no sign of a wrong mode
+        if step - self.last_bad_step[c] > self.confirm_steps:
+            self.bad_run[c] = 0
+        self.bad_run[c] += 1
+        self.bad_rows[c] = (self.bad_rows[c] if self.bad_run[c] > 1 else []) + [r]
+        self.last_bad_step[c] = step
+        if (self.bad_run[c] >= 2 and self.good_since_init[c] > 0 and self.closures is not None
+                and self.closures.settled(c)
+                and self._relinearise(step, r, self.bad_rows[c], "gate",
+                                      self.bad_run[c] >= self.reset_after)
+                and acc[r]):
+            self.rows_since_init[c].append(r)
+            self.good_since_init[c] += 1
+            return
+        if ((self.good_since_init[c] == 0 and self.bad_since_init[c] >= 2)
+                or self.bad_run[c] >= self.reset_after):
+            if self.good_since_init[c] == 0:
+                # a false start: its first detection is not evidence
+                acc[self.rows_since_init[c]] = False
+            self._restart(c, r)
+
+    def _first_row(self, step: int, r: int) -> None:
+        c = int(self._cam[r])
+        if self.initialised[c]:
+            self._accepted[r] = self.backend.update(c, self._uv[r], self.gate_d2)
+            return
+        uvm = inverse_projection_uv(self.models[c], self._uv[r], self.pixel_std)
+        if uvm is None:
+            return
+        self.backend.init_camera(c, uvm[0], uvm[1], self.phi_var)
+        self.initialised[c] = self._accepted[r] = True
+        self.good_since_init[c] = self.bad_since_init[c] = self.bad_run[c] = 0
+        self.rows_since_init[c] = [r]
+        self.init_step[c] = step
+
+    # -- read-out ---------------------------------------------------------------------------
+    def poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Camera index -> ((x, y, yaw), cov (3, 3)) for every posed camera, now."""
+        return _poses(self.initialised, self.gauge, self.backend)
+
+    def result(self) -> FilterRun:
+        """The run so far (the trajectory before the gauge's first step is that step's)."""
+        if self.gauge < 0:
+            raise SolverError("no observation meets the object's plane: nothing to localise")
+        traj = self._traj[:self.steps].copy()
+        traj[:self.t0] = traj[self.t0]
+        if not np.all(np.isfinite(traj)):
+            raise SolverError("the filter diverged (non-finite object estimate)")
+        return FilterRun(self.gauge, self.t0, traj, self.accepted.copy(),
+                         self.initialised.copy(), self._times[:self.steps].copy(),
+                         self.backend, list(self.reinit), self.inflations,
+                         self.closures.steps if self.closures is not None else [])
 
 
 def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[CameraModel],
@@ -117,174 +382,33 @@ def run_filter(t: np.ndarray, cam: np.ndarray, uv: np.ndarray, models: list[Came
     ``relinearise_every`` steps (the threshold and the skip are iSAM2's defaults)."""
     N = t.size
     T = int(steps if steps is not None else (t.max() + 1 if N else 0))
-    gate_d2 = float(-2.0 * np.log1p(-gate_prob))   # chi-square, 2 dof, quantile gate_prob
-    phi_var = uniform_phi_var(N_PHI_INIT)
-    C = len(models)
-    accepted = np.zeros(N, bool)
-    initialised = np.zeros(C, bool)
-    good_since_init = np.zeros(C, int)
-    bad_since_init = np.zeros(C, int)
-    bad_run = np.zeros(C, int)
-    rows_since_init: list[list[int]] = [[] for _ in range(C)]
-    init_step = np.zeros(C, int)
-    last_bad_step = np.full(C, -10 ** 9)
-    traj = np.full((T, 4), np.nan)
-    times = np.zeros(T)
-    reinit: list[int] = []
-    gauge_rows: list[int] = []        # accepted rows of the gauge camera
-    gauge_bad = inflations = 0
-    bad_rows: list[list[int]] = [[] for _ in range(C)]   # the current rejection run's rows
-    gauge_bad_rows: list[int] = []
-    # the gauge: the first row whose ray meets the object plane
-    gauge, start = -1, N
-    for r in range(N):
-        _, ok = models[cam[r]].ground_offset(uv[r][None])
-        if ok[0]:
-            gauge, start = int(cam[r]), r
-            break
-    if gauge < 0:
-        raise SolverError("no observation meets the object's plane: nothing to localise")
-    t0 = int(t[start])
+    f = OnlineFilter(models, backend, pixel_std, gate_prob, reset_after, inflation,
+                     max_inflations, confirm_steps, relinearise_velocity_std,
+                     relinearise_every, relinearise_shift)
     bounds = np.searchsorted(t, np.arange(T + 1))
+    # the steps before the gauge's first row carry no estimate: progress counts from there
+    for step in range(T):
+        f.step(cam[bounds[step]:bounds[step + 1]], uv[bounds[step]:bounds[step + 1]])
+        if progress is not None and f.gauge >= 0:
+            progress(step - f.t0 + 1, T - f.t0)
+    return f.result()
 
-    closures = (None if relinearise_velocity_std is None else LoopClosures(
-        Observations(t, cam, uv, pixel_std, relinearise_velocity_std), models, backend, gauge,
-        t0, relinearise_every, relinearise_shift))
 
-    def relinearise(step: int, r: int, run: list[int], cause: str, force: bool) -> bool:
-        """Re-linearise at row r with the rejection run ``run`` (the closure); True if it
-        ran, and then every rejection run starts afresh. ``force``: past the cool-down, for
-        a run about to end in a reset or fading memory, which lose what the MAP keeps; if
-        the MAP refuses row r too, its run is kept and the reset or fading memory goes on."""
-        nonlocal gauge_bad
-        if closures is None or not closures.relinearise(step, r, run, cause, accepted,
-                                                        initialised, traj, force):
-            return False
-        c = int(cam[r])
-        held = (bad_run[c], gauge_bad) if force and not accepted[r] else (0, 0)
-        bad_run[:] = 0
-        bad_run[c], gauge_bad = held
-        return True
+def _grow(a: np.ndarray, n: int, fill=0) -> np.ndarray:
+    out = np.full((n, *a.shape[1:]), fill, a.dtype)
+    out[:a.shape[0]] = a
+    return out
 
-    def restart(c: int, r: int) -> None:
-        """Camera c starts again from row r, with this step's first observations."""
-        backend.reset_camera(c)
-        initialised[c] = False
-        reinit.append(c)
-        firsts.append(r)
-        if closures is not None:
-            closures.forget(c)
 
-    for step in range(t0, T):
-        tic = time.perf_counter()
-        if step > t0:
-            backend.predict()
-        rows = range(max(bounds[step], start), bounds[step + 1])
-        firsts = []
-        for r in rows:
-            c, o = int(cam[r]), uv[r]
-            if c == gauge:
-                if not initialised[c]:
-                    _place_object(backend, models[c], o, pixel_std)
-                    initialised[c] = accepted[r] = True
-                    gauge_rows = [r]
-                    continue
-                accepted[r] = backend.update_known(models[c], o, gate_d2)
-                if accepted[r]:
-                    gauge_rows.append(r)
-                    gauge_bad = 0
-                    continue
-                gauge_bad += 1
-                gauge_bad_rows = (gauge_bad_rows if gauge_bad > 1 else []) + [r]
-                if (gauge_bad >= 2 and len(gauge_rows) > 1
-                        and relinearise(step, r, gauge_bad_rows, "gauge",
-                                       gauge_bad >= reset_after)
-                        and accepted[r]):
-                    gauge_rows.append(r)
-                    continue
-                if len(gauge_rows) == 1 and gauge_bad >= 2:
-                    # the gauge's first detection was false: place the object again from this
-                    # one (cameras started from the false position fail their own gate and
-                    # restart by the rule above)
-                    accepted[gauge_rows[0]] = False
-                    _place_object(backend, models[c], o, pixel_std)
-                    accepted[r] = True
-                    gauge_rows, gauge_bad = [r], 0
-                elif gauge_bad >= reset_after:
-                    # the gauge cannot be wrong for this long: the filter is over-confident
-                    # (a loop closing on drift). Inflate the whole covariance (fading memory)
-                    # until the gauge's pixel passes the gate, instead of losing the gauge.
-                    for _ in range(max_inflations):
-                        backend.inflate(inflation)
-                        inflations += 1
-                        if backend.update_known(models[c], o, gate_d2):
-                            accepted[r] = True
-                            gauge_rows.append(r)
-                            break
-                    gauge_bad = 0
-            elif not initialised[c]:
-                firsts.append(r)
-            elif good_since_init[c] == 0 and step - init_step[c] > confirm_steps:
-                accepted[rows_since_init[c]] = False      # an unconfirmed start (see above)
-                restart(c, r)
-            else:
-                ok = backend.update(c, o, gate_d2)
-                accepted[r] = ok
-                if ok:
-                    if closures is not None:
-                        closures.observed(c)
-                    rows_since_init[c].append(r)
-                    good_since_init[c] += 1
-                    bad_run[c] = 0
-                else:
-                    bad_since_init[c] += 1
-                    # rejections count as a run only while they come close together: isolated
-                    # false detections scattered over the walk are no sign of a wrong mode
-                    if step - last_bad_step[c] > confirm_steps:
-                        bad_run[c] = 0
-                    bad_run[c] += 1
-                    bad_rows[c] = (bad_rows[c] if bad_run[c] > 1 else []) + [r]
-                    last_bad_step[c] = step
-                    if (bad_run[c] >= 2 and good_since_init[c] > 0 and closures is not None
-                            and closures.settled(c)
-                            and relinearise(step, r, bad_rows[c], "gate", bad_run[c] >= reset_after)
-                            and accepted[r]):
-                        rows_since_init[c].append(r)
-                        good_since_init[c] += 1
-                        continue
-                    if ((good_since_init[c] == 0 and bad_since_init[c] >= 2)
-                            or bad_run[c] >= reset_after):
-                        if good_since_init[c] == 0:
-                            # a false start: its first detection is not evidence
-                            accepted[rows_since_init[c]] = False
-                        restart(c, r)
-        # first observations last: they copy the object's (already conditioned) position
-        for r in firsts:
-            c = int(cam[r])
-            if initialised[c]:
-                accepted[r] = backend.update(c, uv[r], gate_d2)
-                continue
-            uvm = inverse_projection_uv(models[c], uv[r], pixel_std)
-            if uvm is None:
-                continue
-            backend.init_camera(c, uvm[0], uvm[1], phi_var)
-            initialised[c] = accepted[r] = True
-            good_since_init[c] = bad_since_init[c] = bad_run[c] = 0
-            rows_since_init[c] = [r]
-            init_step[c] = step
-        if closures is not None and closures.check_moved(step, bounds[step + 1] - 1, accepted,
-                                                         initialised, traj):
-            bad_run[:] = 0
-            gauge_bad = 0
-        traj[step] = backend.object_mean()
-        times[step] = time.perf_counter() - tic
-        if progress is not None:
-            progress(step - t0 + 1, T - t0)
-    traj[:t0] = traj[t0]
-    if not np.all(np.isfinite(traj)):
-        raise SolverError("the filter diverged (non-finite object estimate)")
-    return FilterRun(gauge, t0, traj, accepted, initialised, times, backend, reinit, inflations,
-                     closures.steps if closures is not None else [])
+def _poses(initialised: np.ndarray, gauge: int, backend) -> dict[int, tuple[np.ndarray,
+                                                                            np.ndarray]]:
+    out = {}
+    for c in np.flatnonzero(initialised):
+        if c == gauge:
+            out[int(c)] = (np.zeros(3), np.zeros((3, 3)))
+        else:
+            out[int(c)] = backend.camera_absolute(int(c))
+    return out
 
 
 def _place_object(backend: Backend, model: CameraModel, obs: np.ndarray, pixel_std: float

@@ -45,18 +45,29 @@ def status(poses: dict[str, tuple[np.ndarray, np.ndarray]], names: list[str],
 
 def where_to_walk(poses: dict[str, tuple[np.ndarray, np.ndarray]],
                   models: dict[str, CameraModel], todo: list[str],
-                  here_xy: np.ndarray | None = None) -> list[tuple[str, np.ndarray]]:
+                  here_xy: np.ndarray | None = None,
+                  seen_at: dict[str, np.ndarray] | None = None,
+                  max_yaw95_deg: float = 20.0) -> list[tuple[str, np.ndarray]]:
     """(camera, target (x, y)) for the posed cameras in ``todo``, nearest to ``here_xy`` first.
-    Unseen cameras have no estimate: the caller says "walk where no camera has seen you"."""
+
+    The target is the point of the object's plane at the image centre, from the estimate,
+    when the camera's yaw is known to ``max_yaw95_deg`` (95 % half-width); a camera seen only
+    briefly knows its yaw no better than a ring (Fig. 4b), so its target is then where it saw
+    the marker, ``seen_at[name]`` (x, y), when given. Unseen cameras have no estimate: the
+    caller says "walk where no camera has seen you"."""
     out = []
     for n in todo:
         if n not in poses:
+            continue
+        (x, y, yaw), P = poses[n]
+        if seen_at is not None and n in seen_at and \
+                1.96 * np.sqrt(max(P[2, 2], 0.0)) > np.deg2rad(max_yaw95_deg):
+            out.append((n, np.asarray(seen_at[n], float)))
             continue
         m = models[n]
         w, h = m.image_size
         ab, ok = m.ground_offset(np.array([[(w - 1) / 2, (h - 1) / 2]]))
         a, b = (ab[0] if ok[0] else (1.5, 0.0))
-        x, y, yaw = poses[n][0]
         c, s = np.cos(yaw), np.sin(yaw)
         out.append((n, np.array([x + c * a - s * b, y + s * a + c * b])))
     if here_xy is not None:

@@ -26,6 +26,7 @@ from rig.pipeline.runner import Context
 from rig.pipeline.session import Session
 from rig.progress import progress
 from track.gauge import align_rigid
+from track.live import LiveSlat
 from track.marker import MarkerSpec
 from track.marker_background import ChangeGatedMarker
 from track.scenario import Scenario, ScenarioCamera, write_result, write_scenario
@@ -34,6 +35,8 @@ from track.slat import solve
 log = logging.getLogger("rig.pipeline")
 
 BORDER_PX = 12   # detections this close to the image border are dropped
+ADVICE_EVERY_S = 5.0   # how often the walker is told what is left (walk time)
+BACKGROUND_EVERY = 10  # steps between the live detector's background updates
 
 
 def inputs(options: dict[str, Any]) -> Any:
@@ -42,47 +45,86 @@ def inputs(options: dict[str, Any]) -> Any:
             "cameras": {n: [c.url, c.position_m, c.tilt_deg] for n, c in cfg.cameras.items()}}
 
 
-def _observe(session: Session) -> tuple[list[int], list[int], list[np.ndarray], list[str]]:
-    """(t, camera index, uv) of every detection, time step by time step.
+def _observe(session: Session, cams: dict[str, ScenarioCamera]
+             ) -> tuple[list[int], list[int], list[np.ndarray], dict[str, Any]]:
+    """(t, camera index, uv) of every detection, time step by time step, and what the live
+    estimate said.
 
-    The frames are kept until the run ends: each camera's background (the per-pixel median of
-    frames spread over the run) gates the colour detection to what moved.
+    While the marker is walked, :class:`track.live.LiveSlat` runs on each step's detections
+    (against a background of the frames so far) and the walker is told every
+    ``ADVICE_EVERY_S`` which cameras still need the marker and where they look; with
+    ``tracking.stop_when_done`` the walk ends once every camera is known. The frames are
+    kept until the walk ends: each camera's background for the final detection is the
+    per-pixel median of frames spread over the whole walk, gating the colour detection to
+    what moved.
     """
     tr = session.config.tracking
     spec = MarkerSpec.parse(tr.marker)
-    names = list(session.cameras)
+    names = list(cams)
     frames: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    live = LiveSlat(cams, tr.marker_height_m, tr.pixel_noise_std, tr.velocity_noise_std,
+                    max_radius_m=tr.done_radius_m)
+    live_det: dict[str, ChangeGatedMarker | None] = dict.fromkeys(names)
+    every = max(1, round(ADVICE_EVERY_S / tr.step_s))
     t0 = None
     if session.simulated:
         session.world.hide_screen()      # the person now carries the marker, not the screen
         t0 = session.world.time_s
+    walked, advice, done = 0, "", False
     for k in progress(range(tr.steps), "tracking the marker", total=tr.steps):
         if session.simulated:
             session.world.set_time(t0 + k * tr.step_s)
         elif k:
             time.sleep(tr.step_s)
+        seen = {}
         for name in names:
-            frames[name].append(session.cameras[name].grab().image)
+            img = session.cameras[name].grab().image
+            f = frames[name]
+            f.append(img)
+            if k % BACKGROUND_EVERY == 0 and len(f) >= 3:
+                live_det[name] = _gated(f, spec)
+            uv = live_det[name].detect(img) if live_det[name] is not None else None
+            if uv is not None and _inside(uv, img.shape):
+                seen[name] = uv
+        live.step(seen)
+        walked = k + 1
+        done, was_done = live.done(), done
+        if (k % every == every - 1 and not done) or (done and not was_done):
+            advice = live.advice()
+            log.info("SLAT, step %d/%d: %s", walked, tr.steps, advice)
+        if done and tr.stop_when_done:
+            log.info("every camera is known after %d of %d steps: the walk ends", walked,
+                     tr.steps)
+            break
     ts, cs, uvs = [], [], []
     for i, name in enumerate(names):
         f = frames.pop(name)
-        pick = np.linspace(0, len(f) - 1, min(len(f), 9)).round().astype(int)
-        det = ChangeGatedMarker.from_frames([f[j] for j in pick], spec)
-        h, w = f[0].shape[:2]
+        det = _gated(f, spec)
         for k, img in enumerate(f):
             uv = det.detect(img)
-            # A marker cut by the image border has a biased centroid: leave it out.
-            if uv is not None and BORDER_PX <= uv[0] <= w - 1 - BORDER_PX \
-                    and BORDER_PX <= uv[1] <= h - 1 - BORDER_PX:
+            if uv is not None and _inside(uv, img.shape):
                 ts.append(k)
                 cs.append(i)
                 uvs.append(uv)
     order = np.argsort(ts, kind="stable")
-    return ([ts[j] for j in order], [cs[j] for j in order], [uvs[j] for j in order], names)
+    info = {"steps_walked": walked, "known_live": sum(s.done for s in live.status()),
+            "advice": advice}
+    return [ts[j] for j in order], [cs[j] for j in order], [uvs[j] for j in order], info
 
 
-def _scenario(session: Session, intr: dict, ts, cs, uvs, names) -> Scenario:
-    tr = session.config.tracking
+def _gated(frames: list[np.ndarray], spec: MarkerSpec) -> ChangeGatedMarker:
+    """A detector whose background is the median of up to 9 frames spread over ``frames``."""
+    pick = np.linspace(0, len(frames) - 1, min(len(frames), 9)).round().astype(int)
+    return ChangeGatedMarker.from_frames([frames[j] for j in pick], spec)
+
+
+def _inside(uv: np.ndarray, shape: tuple[int, ...]) -> bool:
+    """A marker cut by the image border has a biased centroid: leave it out."""
+    h, w = shape[:2]
+    return bool(BORDER_PX <= uv[0] <= w - 1 - BORDER_PX and BORDER_PX <= uv[1] <= h - 1 - BORDER_PX)
+
+
+def _cameras(session: Session, intr: dict, names: list[str]) -> dict[str, ScenarioCamera]:
     cams = {}
     for name in names:
         cc = session.config.cameras[name]
@@ -93,6 +135,11 @@ def _scenario(session: Session, intr: dict, ts, cs, uvs, names) -> Scenario:
         i = intr[name]
         cams[name] = ScenarioCamera(i.K, i.dist, i.image_size, float(cc.position_m[2]),
                                     float(np.radians(cc.tilt_deg)))
+    return cams
+
+
+def _scenario(session: Session, cams: dict[str, ScenarioCamera], ts, cs, uvs) -> Scenario:
+    tr = session.config.tracking
     return Scenario(tr.marker_height_m, tr.pixel_noise_std, tr.velocity_noise_std, cams,
                     np.asarray(ts, np.int64), np.asarray(cs, np.int64),
                     np.asarray(uvs, float).reshape(-1, 2))
@@ -125,10 +172,11 @@ def run(ctx: Context) -> dict[str, Any]:
     session: Session = ctx.options["session"]
     tr = session.config.tracking
     intr = stage_intrinsics.load(ctx.state.folder("intrinsics"))
-    ts, cs, uvs, names = _observe(session)
+    cams = _cameras(session, intr, list(session.cameras))
+    ts, cs, uvs, live = _observe(session, cams)
     if not ts:
         raise CalibrationError("no camera saw the marker (check [tracking] marker colour)")
-    sc = _scenario(session, intr, ts, cs, uvs, names)
+    sc = _scenario(session, cams, ts, cs, uvs)
     write_scenario(ctx.work / "scenario", sc)
     res = solve(sc, tr.method, clique_size=tr.clique_size)
     write_result(ctx.work / "poses.json", res.pose_json(), res.trajectory, gauge=res.gauge,
@@ -136,7 +184,8 @@ def run(ctx: Context) -> dict[str, Any]:
     poses = {n: {"xy": m[:2].tolist(), "yaw": float(m[2]), "cov": np.asarray(P).tolist()}
              for n, (m, P) in res.poses.items()}
     out: dict[str, Any] = {"method": res.method, "gauge": res.gauge,
-                           "detections": len(ts), "steps": tr.steps, "cameras": poses}
+                           "detections": len(ts), "steps": live["steps_walked"], "live": live,
+                           "cameras": poses}
     ext_path = ctx.state.folder("extrinsics") / "extrinsics.json"
     if ext_path.exists():
         ext = read_extrinsics(ext_path)
