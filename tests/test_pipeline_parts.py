@@ -207,3 +207,36 @@ def test_the_walk_ends_once_the_live_estimate_knows_every_camera(caplog):
     assert info["steps_walked"] < cfg.tracking.steps     # it did stop early
     assert max(ts) < info["steps_walked"]
     assert f"SLAT, step {info['steps_walked']}/" in said[-1]
+
+
+def test_a_real_walk_steps_on_a_fixed_clock(monkeypatch):
+    """On a real rig the walk's steps start every step_s whatever the grabbing, detection and
+    live filter take (a fake clock: each grab takes 30 ms)."""
+    import types
+    from pathlib import Path
+
+    from rig.config import load_config
+    from rig.pipeline import stage_slat
+    from track.scenario import ScenarioCamera
+
+    clock = [100.0]
+    monkeypatch.setattr(stage_slat.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(stage_slat.time, "sleep", lambda s: clock.__setitem__(0, clock[0] + s))
+    starts = []
+
+    class Cam:
+        def grab(self):
+            starts.append(clock[0])
+            clock[0] += 0.03
+            return types.SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8))
+
+    cfg = load_config(Path(__file__).parents[1] / "rig" / "demo" / "sim-rig.toml")
+    cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, steps=6,
+                                                                step_s=0.25))
+    session = types.SimpleNamespace(config=cfg, cameras={"cam0": Cam()}, simulated=False,
+                                    world=None)
+    K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
+    cams = {"cam0": ScenarioCamera(K, np.zeros(5), (64, 48), 2.4, np.radians(35.0))}
+    ts, _, _, info = stage_slat._observe(session, cams)
+    np.testing.assert_allclose(starts, 100.0 + 0.25 * np.arange(6), atol=1e-9)
+    assert ts == [] and info["steps_walked"] == 6 and info["known_live"] == 0

@@ -71,11 +71,13 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
         session.world.hide_screen()      # the person now carries the marker, not the screen
         t0 = session.world.time_s
     walked, advice, done = 0, "", False
+    start = time.monotonic()
     for k in progress(range(tr.steps), "tracking the marker", total=tr.steps):
         if session.simulated:
             session.world.set_time(t0 + k * tr.step_s)
-        elif k:
-            time.sleep(tr.step_s)
+        else:
+            # steps on a fixed clock: the detection and the live filter take part of each
+            time.sleep(max(0.0, start + k * tr.step_s - time.monotonic()))
         seen = {}
         for name in names:
             img = session.cameras[name].grab().image
