@@ -47,13 +47,12 @@ def test_green_spec_parse_and_errors():
             MarkerSpec.parse(bad)
 
 
-def test_rig_track_writes_scenario_from_recording(tmp_path):
+def _recording(tmp_path, poster=None):
+    """Two cameras' recording of a marker moving 0.1 m per frame (``poster``: a bigger red
+    disc that stays put in every frame of cam0); returns (rec, intrinsics dir, truth)."""
     import json
 
-    from conftest import run_rig
-
     from track.observation import camera_model
-    from track.scenario import read_scenario
 
     K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
     model = camera_model(K, [], (320, 240), 2.5, np.deg2rad(35), 1.0)
@@ -72,6 +71,8 @@ def test_rig_track_writes_scenario_from_recording(tmp_path):
                 img = _frame((10, 10), radius=0, size=(240, 320), seed=i)
             else:
                 truth[(n, i)] = uv
+            if poster is not None and n == "cam0":
+                cv2.circle(img, poster, 9, (0, 0, 255), -1)
             cv2.imwrite(str(rec / n / f"{i:04d}.png"), img)
             rows.append(f"{i},{1_000_000_000 + i * 100_000_000},{i:04d}.png")
         (rec / n / "frames.csv").write_text("\n".join(rows) + "\n")
@@ -87,6 +88,15 @@ def test_rig_track_writes_scenario_from_recording(tmp_path):
         "[room]\nmin = [0.0, 0.0, 0.0]\nmax = [8.0, 6.0, 3.0]\n"
         + "".join(f'[cameras.{n}]\nurl = "replay://{rec}#{n}"\nposition_m = [0, 0, 2.5]\n'
                   f"tilt_deg = 35.0\n" for n in poses))
+    return rec, intr, truth
+
+
+def test_rig_track_writes_scenario_from_recording(tmp_path):
+    from conftest import run_rig
+
+    from track.scenario import read_scenario
+
+    rec, intr, truth = _recording(tmp_path)
     p = run_rig("track", rec, "--intrinsics", intr, "--rig", tmp_path / "rig.toml",
                 "--out", tmp_path / "scen", "-q")
     assert p.returncode == 0, p.stderr
@@ -98,3 +108,29 @@ def test_rig_track_writes_scenario_from_recording(tmp_path):
     p = run_rig("track", rec, "--intrinsics", tmp_path, "--rig", tmp_path / "rig.toml",
                 "--out", tmp_path / "scen2")
     assert p.returncode == 2 and "error:" in p.stderr
+
+
+def test_rig_track_ignores_red_that_stays_put(tmp_path):
+    """A red poster bigger than the marker in every frame of cam0: gated by change against
+    the empty room the marker is found, by colour alone (--no-background) the poster is."""
+    from conftest import run_rig
+
+    from track.scenario import read_scenario
+
+    poster = (290, 40)
+    rec, intr, truth = _recording(tmp_path, poster=poster)
+    for flag, want_marker in (((), True), (("--no-background",), False)):
+        out = tmp_path / f"scen{len(flag)}"
+        p = run_rig("track", rec, "--intrinsics", intr, "--rig", tmp_path / "rig.toml",
+                    "--out", out, "-q", *flag)
+        assert p.returncode == 0, p.stderr
+        sc = read_scenario(out)
+        c0 = sc.camera_names.index("cam0")
+        uv0 = sc.uv[sc.cam == c0]
+        assert len(uv0) > 0
+        if want_marker:
+            assert len(uv0) == sum(1 for n, _ in truth if n == "cam0")
+            for t, uv in zip(sc.t[sc.cam == c0], uv0):
+                assert np.linalg.norm(uv - truth[("cam0", int(t))]) < 0.3
+        else:
+            assert np.all(np.linalg.norm(uv0 - np.array(poster), axis=1) < 1.0)

@@ -15,9 +15,25 @@ import numpy as np
 
 from track.marker import MarkerSpec, detect_marker
 
-__all__ = ["ChangeGatedMarker"]
+__all__ = ["BORDER_PX", "ChangeGatedMarker", "background_picks", "clear_of_border"]
 
 RED = MarkerSpec()
+BORDER_PX = 12      # a marker closer than this to the image border may be cut: not used
+BACKGROUND_FRAMES = 9
+
+
+def background_picks(n_frames: int, n: int = BACKGROUND_FRAMES) -> np.ndarray:
+    """Indices of up to ``n`` frames spread evenly over a walk of ``n_frames``: the marker is
+    elsewhere in most of them, so their median is the empty room."""
+    return np.unique(np.linspace(0, n_frames - 1, min(n_frames, n)).round().astype(int))
+
+
+def clear_of_border(uv: np.ndarray, shape: tuple[int, ...], border_px: int = BORDER_PX) -> bool:
+    """A marker cut by the image border has a biased centroid: True if ``uv`` is clear of it
+    (``shape`` the image's (H, W, ...))."""
+    h, w = shape[:2]
+    return bool(border_px <= uv[0] <= w - 1 - border_px
+                and border_px <= uv[1] <= h - 1 - border_px)
 
 
 class ChangeGatedMarker:

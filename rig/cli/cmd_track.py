@@ -24,8 +24,9 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
         sub, common, "track", func=run,
         help="detect the coloured marker in a recording and write a SLAT scenario",
         description="Find the marker (colour threshold, connected components, sub-pixel\n"
-                    "centroid) in every frame of every camera and write the SLAT scenario folder\n"
-                    "(design section 4) that 'rig slat' reads.",
+                    "centroid) in every frame of every camera, among the pixels that differ\n"
+                    "from the empty room, and write the SLAT scenario folder (design section 4)\n"
+                    "that 'rig slat' reads. Markers cut by the image border are left out.",
         epilog=EXAMPLE)
     p.add_argument("recording", help="recording folder (design section 4)")
     p.add_argument("--intrinsics", required=True, metavar="DIR", help="folder of <camera>.json")
@@ -33,6 +34,11 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     p.add_argument("--out", required=True, metavar="SCEN", help="scenario folder to write")
     p.add_argument("--marker", default="170-10", metavar="HSV",
                    help="marker hue range HLO-HHI[:SMIN[:VMIN]] (OpenCV HSV; default red 170-10)")
+    p.add_argument("--no-background", action="store_true",
+                   help="find the marker by its colour alone; by default only pixels that "
+                        "differ from the empty room (the median of 9 frames spread over the "
+                        "recording) are searched, so red things that stay put are ignored. "
+                        "Use it when the marker stands still for most of the recording")
     p.add_argument("--object-height", type=float, default=1.0, metavar="M",
                    help="height of the marker above the floor (default 1.0 m)")
     p.add_argument("--step-ms", type=positive_float, default=100.0,
@@ -48,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     from drivers.recording import Recording
     from rig.config import load_config
     from rig.progress import progress
-    from track.marker import MarkerSpec, detect_marker
+    from track.marker import MarkerSpec
+    from track.marker_background import clear_of_border
     from track.scenario import Scenario, ScenarioCamera, write_scenario
 
     try:
@@ -78,10 +85,12 @@ def run(args: argparse.Namespace) -> int:
     t0, step_ns = min(stamps), int(args.step_ms * 1e6)
     rows = []
     total = sum(len(f) for f in frames.values())
+    detectors = {n: _detector(rec, frames[n], spec, args.no_background) for n in names}
     it = ((ci, f) for ci, n in enumerate(names) for f in frames[n])
     for ci, f in progress(it, "marker", total=total):
-        uv = detect_marker(rec.read_image(f), spec)
-        if uv is not None:
+        img = rec.read_image(f)
+        uv = detectors[names[ci]](img)
+        if uv is not None and clear_of_border(uv, img.shape):
             rows.append((round((f.timestamp_ns - t0) / step_ns), ci, uv))
     rows.sort(key=lambda r: (r[0], r[1]))
     sc = Scenario(object_height=args.object_height, pixel_noise_std=args.pixel_noise,
@@ -94,3 +103,16 @@ def run(args: argparse.Namespace) -> int:
     emit(args, {"out": args.out, "detections": len(rows), "frames": total},
          f"marker in {len(rows)} of {total} frames; wrote {args.out}")
     return 0
+
+
+def _detector(rec, frames, spec, plain: bool):
+    """image -> marker pixel or None for one camera's frames: change-gated against the median
+    of frames spread over the recording, or (``plain``, or fewer than 3 frames) colour alone."""
+    from track.marker import detect_marker
+    from track.marker_background import ChangeGatedMarker, background_picks
+
+    if plain or len(frames) < 3:
+        return lambda img: detect_marker(img, spec)
+    gated = ChangeGatedMarker.from_frames(
+        [rec.read_image(frames[j]) for j in background_picks(len(frames))], spec)
+    return gated.detect

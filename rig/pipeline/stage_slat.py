@@ -28,13 +28,12 @@ from rig.progress import progress
 from track.gauge import align_rigid
 from track.live import LiveSlat
 from track.marker import MarkerSpec
-from track.marker_background import ChangeGatedMarker
+from track.marker_background import ChangeGatedMarker, background_picks, clear_of_border
 from track.scenario import Scenario, ScenarioCamera, write_result, write_scenario
 from track.slat import solve
 
 log = logging.getLogger("rig.pipeline")
 
-BORDER_PX = 12   # detections this close to the image border are dropped
 ADVICE_EVERY_S = 5.0   # how often the walker is told what is left (walk time)
 BACKGROUND_EVERY = 10  # steps between the live detector's background updates
 
@@ -86,7 +85,7 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
             if k % BACKGROUND_EVERY == 0 and len(f) >= 3:
                 live_det[name] = _gated(f, spec)
             uv = live_det[name].detect(img) if live_det[name] is not None else None
-            if uv is not None and _inside(uv, img.shape):
+            if uv is not None and clear_of_border(uv, img.shape):
                 seen[name] = uv
         live.step(seen)
         walked = k + 1
@@ -104,7 +103,7 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
         det = _gated(f, spec)
         for k, img in enumerate(f):
             uv = det.detect(img)
-            if uv is not None and _inside(uv, img.shape):
+            if uv is not None and clear_of_border(uv, img.shape):
                 ts.append(k)
                 cs.append(i)
                 uvs.append(uv)
@@ -115,15 +114,8 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
 
 
 def _gated(frames: list[np.ndarray], spec: MarkerSpec) -> ChangeGatedMarker:
-    """A detector whose background is the median of up to 9 frames spread over ``frames``."""
-    pick = np.linspace(0, len(frames) - 1, min(len(frames), 9)).round().astype(int)
-    return ChangeGatedMarker.from_frames([frames[j] for j in pick], spec)
-
-
-def _inside(uv: np.ndarray, shape: tuple[int, ...]) -> bool:
-    """A marker cut by the image border has a biased centroid: leave it out."""
-    h, w = shape[:2]
-    return bool(BORDER_PX <= uv[0] <= w - 1 - BORDER_PX and BORDER_PX <= uv[1] <= h - 1 - BORDER_PX)
+    return ChangeGatedMarker.from_frames([frames[j] for j in background_picks(len(frames))],
+                                         spec)
 
 
 def _cameras(session: Session, intr: dict, names: list[str]) -> dict[str, ScenarioCamera]:
