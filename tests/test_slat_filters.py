@@ -96,6 +96,10 @@ def test_cli_sim_and_slat(tmp_path):
     assert (g["x"], g["y"], g["yaw"]) == (0.0, 0.0, 0.0)
     assert len(doc["trajectory"]) == sc.steps
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+    # the summary names the cameras that still need the marker (here: all but the gauge)
+    p = run_rig("slat", scen, "--out", out, "--stop-radius", "1e-6", check=True)
+    todo = json.loads(out.read_text())["still_need_marker"]
+    assert todo and f"{len(todo)} still need the marker ({todo[0]}, " in p.stdout + p.stderr
 
 
 def test_cli_errors_are_one_line(tmp_path):

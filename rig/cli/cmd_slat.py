@@ -144,5 +144,11 @@ def run(args: argparse.Namespace) -> int:
                 "cameras": len(scenario.cameras), "still_need_marker": todo,
                 "rejected_rows": int((~res.accepted).sum())},
          f"{args.method}: posed {seen}/{len(scenario.cameras)} cameras (gauge {res.gauge}); "
-         f"{len(todo)} still need the marker; wrote {args.out}")
+         f"{len(todo)} still need the marker{_names(todo)}; wrote {args.out}")
     return 0
+
+
+def _names(todo: list[str], most: int = 6) -> str:
+    if not todo:
+        return ""
+    return " (" + ", ".join(todo[:most]) + (", ..." if len(todo) > most else "") + ")"
