@@ -240,3 +240,46 @@ def test_a_real_walk_steps_on_a_fixed_clock(monkeypatch):
     ts, _, _, info = stage_slat._observe(session, cams)
     np.testing.assert_allclose(starts, 100.0 + 0.25 * np.arange(6), atol=1e-9)
     assert ts == [] and info["steps_walked"] == 6 and info["known_live"] == 0
+
+
+def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):
+    """The live KF failing mid-walk (injected at its 3rd step) costs the advice, not the walk:
+    every step is still grabbed and the stage's final detection runs."""
+    import logging
+    import types
+    from pathlib import Path
+
+    from rig.config import load_config
+    from rig.pipeline import stage_slat
+    from track.live import LiveSlat
+    from track.scenario import ScenarioCamera
+
+    calls = []
+
+    def failing_step(self, detections):
+        calls.append(1)
+        if len(calls) == 3:
+            raise np.linalg.LinAlgError("SVD did not converge")
+
+    monkeypatch.setattr(LiveSlat, "step", failing_step)
+    grabs = []
+
+    class Cam:
+        def grab(self):
+            grabs.append(1)
+            return types.SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8))
+
+    cfg = load_config(Path(__file__).parents[1] / "rig" / "demo" / "sim-rig.toml")
+    cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, steps=8,
+                                                                step_s=1e-3))
+    session = types.SimpleNamespace(config=cfg, cameras={"cam0": Cam()}, simulated=False,
+                                    world=None)
+    K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
+    cams = {"cam0": ScenarioCamera(K, np.zeros(5), (64, 48), 2.4, np.radians(35.0))}
+    with caplog.at_level(logging.WARNING, logger="rig.pipeline"):
+        _, _, _, info = stage_slat._observe(session, cams)
+    assert len(grabs) == 8 and len(calls) == 3
+    assert info["steps_walked"] == 8 and info["known_live"] is None
+    assert "failed at step 3" in info["advice"]
+    assert any("live estimate failed" in r.getMessage() and "SVD" in r.getMessage()
+               for r in caplog.records)

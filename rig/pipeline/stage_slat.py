@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from calibrate.extrinsics_file import CameraPose, read_extrinsics
-from drivers.errors import CalibrationError, ConfigError
+from drivers.errors import CalibrationError, ConfigError, SolverError
 from drivers.files import read_json, write_json
 from drivers.kinematics import R0_SLAT
 from rig.pipeline import stage_intrinsics
@@ -61,8 +61,8 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
     spec = MarkerSpec.parse(tr.marker)
     names = list(cams)
     frames: dict[str, list[np.ndarray]] = {n: [] for n in names}
-    live = LiveSlat(cams, tr.marker_height_m, tr.pixel_noise_std, tr.velocity_noise_std,
-                    max_radius_m=tr.done_radius_m)
+    live: LiveSlat | None = LiveSlat(cams, tr.marker_height_m, tr.pixel_noise_std,
+                                     tr.velocity_noise_std, max_radius_m=tr.done_radius_m)
     live_det: dict[str, ChangeGatedMarker | None] = dict.fromkeys(names)
     every = max(1, round(ADVICE_EVERY_S / tr.step_s))
     t0 = None
@@ -87,12 +87,21 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
             uv = live_det[name].detect(img) if live_det[name] is not None else None
             if uv is not None and clear_of_border(uv, img.shape):
                 seen[name] = uv
-        live.step(seen)
         walked = k + 1
-        done, was_done = live.done(), done
-        if (k % every == every - 1 and not done) or (done and not was_done):
-            advice = live.advice()
-            log.info("SLAT, step %d/%d: %s", walked, tr.steps, advice)
+        if live is None:
+            continue
+        try:
+            live.step(seen)
+            done, was_done = live.done(), done
+            if (k % every == every - 1 and not done) or (done and not was_done):
+                advice = live.advice()
+                log.info("SLAT, step %d/%d: %s", walked, tr.steps, advice)
+        except (SolverError, np.linalg.LinAlgError) as exc:
+            # the live estimate is advice: losing it must not lose the walk
+            log.warning("SLAT, step %d: the live estimate failed (%s); walking on without "
+                        "advice for the %d steps left", walked, exc, tr.steps - walked)
+            live, advice, done = None, f"the live estimate failed at step {walked}", False
+            continue
         if done and tr.stop_when_done:
             log.info("every camera is known after %d of %d steps: the walk ends", walked,
                      tr.steps)
@@ -108,8 +117,8 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
                 cs.append(i)
                 uvs.append(uv)
     order = np.argsort(ts, kind="stable")
-    info = {"steps_walked": walked, "known_live": sum(s.done for s in live.status()),
-            "advice": advice}
+    info = {"steps_walked": walked, "advice": advice,
+            "known_live": None if live is None else sum(s.done for s in live.status())}
     return [ts[j] for j in order], [cs[j] for j in order], [uvs[j] for j in order], info
 
 
