@@ -211,7 +211,8 @@ def test_the_walk_ends_once_the_live_estimate_knows_every_camera(caplog):
 
 def test_a_real_walk_steps_on_a_fixed_clock(monkeypatch):
     """On a real rig the walk's steps start every step_s whatever the grabbing, detection and
-    live filter take (a fake clock: each grab takes 30 ms)."""
+    live filter take (a fake clock: each grab takes 30 ms), and a step whose time has passed
+    gets no frames."""
     import types
     from pathlib import Path
 
@@ -227,8 +228,11 @@ def test_a_real_walk_steps_on_a_fixed_clock(monkeypatch):
     class Cam:
         def grab(self):
             starts.append(clock[0])
-            clock[0] += 0.03
-            return types.SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8))
+            clock[0] += 0.6 if len(starts) == slow else 0.03
+            img = np.full((48, 64, 3), 110, np.uint8)
+            if slow:     # a red marker moving 5 px per grab
+                cv2.circle(img, (9 + 5 * len(starts), 24), 3, (0, 0, 255), -1)
+            return types.SimpleNamespace(image=img)
 
     cfg = load_config(Path(__file__).parents[1] / "rig" / "demo" / "sim-rig.toml")
     cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, steps=6,
@@ -237,9 +241,20 @@ def test_a_real_walk_steps_on_a_fixed_clock(monkeypatch):
                                     world=None)
     K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
     cams = {"cam0": ScenarioCamera(K, np.zeros(5), (64, 48), 2.4, np.radians(35.0))}
+    slow = 0
     ts, _, _, info = stage_slat._observe(session, cams)
     np.testing.assert_allclose(starts, 100.0 + 0.25 * np.arange(6), atol=1e-9)
     assert ts == [] and info["steps_walked"] == 6 and info["known_live"] == 0
+    assert info["steps_without_frames"] == 0
+    # the third grab takes 0.6 s and ends at 101.1: step 3 (100.75) has passed by more than
+    # half a step and gets no frames (grabbed now, they would be taken for its time); step 4
+    # (101.0) is grabbed at once, 0.4 steps late, as a recording's timestamps are rounded
+    slow, starts[:] = 3, []
+    clock[0] = 100.0
+    ts, _, _, info = stage_slat._observe(session, cams)
+    np.testing.assert_allclose(starts, [100.0, 100.25, 100.5, 101.1, 101.25], atol=1e-9)
+    assert info["steps_walked"] == 6 and info["steps_without_frames"] == 1
+    assert ts == [0, 1, 2, 4, 5]      # each detection at the step its frame was grabbed for
 
 
 def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):

@@ -61,65 +61,97 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
     spec = MarkerSpec.parse(tr.marker)
     names = list(cams)
     frames: dict[str, list[np.ndarray]] = {n: [] for n in names}
-    live: LiveSlat | None = LiveSlat(cams, tr.marker_height_m, tr.pixel_noise_std,
-                                     tr.velocity_noise_std, max_radius_m=tr.done_radius_m)
+    steps: list[int] = []                # the time step of each grab
+    advice = _LiveAdvice(cams, tr)
     live_det: dict[str, ChangeGatedMarker | None] = dict.fromkeys(names)
-    every = max(1, round(ADVICE_EVERY_S / tr.step_s))
     t0 = None
     if session.simulated:
         session.world.hide_screen()      # the person now carries the marker, not the screen
         t0 = session.world.time_s
-    walked, advice, done = 0, "", False
     start = time.monotonic()
     for k in progress(range(tr.steps), "tracking the marker", total=tr.steps):
         if session.simulated:
             session.world.set_time(t0 + k * tr.step_s)
         else:
-            # steps on a fixed clock: the detection and the live filter take part of each
-            time.sleep(max(0.0, start + k * tr.step_s - time.monotonic()))
+            # steps on a fixed clock: the detection and the live filter take part of each,
+            # and a step whose moment has passed (a slow re-linearisation) gets no frames
+            # rather than frames the motion model would take for a later time
+            late = time.monotonic() - (start + k * tr.step_s)
+            if late > 0.5 * tr.step_s:
+                advice.step(k, {})
+                continue
+            time.sleep(max(0.0, -late))
+        steps.append(k)
         seen = {}
         for name in names:
             img = session.cameras[name].grab().image
             f = frames[name]
             f.append(img)
-            if k % BACKGROUND_EVERY == 0 and len(f) >= 3:
+            if len(f) % BACKGROUND_EVERY == 1 and len(f) >= 3:
                 live_det[name] = _gated(f, spec)
             uv = live_det[name].detect(img) if live_det[name] is not None else None
             if uv is not None and clear_of_border(uv, img.shape):
                 seen[name] = uv
-        walked = k + 1
-        if live is None:
-            continue
-        try:
-            live.step(seen)
-            done, was_done = live.done(), done
-            if (k % every == every - 1 and not done) or (done and not was_done):
-                advice = live.advice()
-                log.info("SLAT, step %d/%d: %s", walked, tr.steps, advice)
-        except (SolverError, np.linalg.LinAlgError) as exc:
-            # the live estimate is advice: losing it must not lose the walk
-            log.warning("SLAT, step %d: the live estimate failed (%s); walking on without "
-                        "advice for the %d steps left", walked, exc, tr.steps - walked)
-            live, advice, done = None, f"the live estimate failed at step {walked}", False
-            continue
-        if done and tr.stop_when_done:
-            log.info("every camera is known after %d of %d steps: the walk ends", walked,
+        if advice.step(k, seen) and tr.stop_when_done:
+            log.info("every camera is known after %d of %d steps: the walk ends", k + 1,
                      tr.steps)
             break
     ts, cs, uvs = [], [], []
     for i, name in enumerate(names):
         f = frames.pop(name)
         det = _gated(f, spec)
-        for k, img in enumerate(f):
+        for j, img in enumerate(f):
             uv = det.detect(img)
             if uv is not None and clear_of_border(uv, img.shape):
-                ts.append(k)
+                ts.append(steps[j])
                 cs.append(i)
                 uvs.append(uv)
     order = np.argsort(ts, kind="stable")
-    info = {"steps_walked": walked, "advice": advice,
-            "known_live": None if live is None else sum(s.done for s in live.status())}
+    info = {**advice.info(), "steps_walked": advice.steps,
+            "steps_without_frames": advice.steps - len(steps)}
     return [ts[j] for j in order], [cs[j] for j in order], [uvs[j] for j in order], info
+
+
+class _LiveAdvice:
+    """The live estimate during the walk and what the walker is told (every
+    ``ADVICE_EVERY_S``, and when the last camera becomes known). It is advice: if it fails,
+    it says so once and goes quiet, and the walk goes on."""
+
+    def __init__(self, cams: dict[str, ScenarioCamera], tr) -> None:
+        self.live: LiveSlat | None = LiveSlat(cams, tr.marker_height_m, tr.pixel_noise_std,
+                                              tr.velocity_noise_std,
+                                              max_radius_m=tr.done_radius_m)
+        self.total = tr.steps
+        self.every = max(1, round(ADVICE_EVERY_S / tr.step_s))
+        self.steps, self.advice, self.done = 0, "", False
+
+    def step(self, k: int, seen: dict[str, np.ndarray]) -> bool:
+        """Step k's detections in (the steps before it without any); True once every camera
+        is known."""
+        if self.live is None:
+            self.steps = k + 1
+            return False
+        try:
+            while self.steps <= k:
+                self.live.step(seen if self.steps == k else {})
+                self.steps += 1
+            done, was_done = self.live.done(), self.done
+            self.done = done
+            if (k % self.every == self.every - 1 and not done) or (done and not was_done):
+                self.advice = self.live.advice()
+                log.info("SLAT, step %d/%d: %s", k + 1, self.total, self.advice)
+        except (SolverError, np.linalg.LinAlgError) as exc:
+            # losing the advice must not lose the walk
+            log.warning("SLAT, step %d: the live estimate failed (%s); walking on without "
+                        "advice for the %d steps left", k + 1, exc, self.total - k - 1)
+            self.live, self.done = None, False
+            self.advice = f"the live estimate failed at step {k + 1}"
+            self.steps = k + 1
+        return self.done
+
+    def info(self) -> dict[str, Any]:
+        return {"advice": self.advice, "known_live": None if self.live is None
+                else sum(s.done for s in self.live.status())}
 
 
 def _gated(frames: list[np.ndarray], spec: MarkerSpec) -> ChangeGatedMarker:
