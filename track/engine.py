@@ -101,7 +101,10 @@ class OnlineFilter:
 
     ``step(cam, uv)`` takes one step's detections (camera indices (n,), pixels (n, 2)); the
     first step is step 0. :meth:`poses` reads the current estimate at any time, :meth:`result`
-    what :func:`run_filter` returns. The parameters are :func:`run_filter`'s.
+    what :func:`run_filter` returns. The parameters are :func:`run_filter`'s. Read-outs between
+    steps: ``gauge`` (-1 until a row meets the object's plane), ``t0``, ``steps``, ``rows``,
+    ``initialised``, ``inflations``, :attr:`accepted`, :attr:`trajectory`,
+    :meth:`observations`; the rest is the loop's bookkeeping.
     """
 
     def __init__(self, models: list[CameraModel], backend: Backend, pixel_std: float,
@@ -114,7 +117,7 @@ class OnlineFilter:
         self.reset_after, self.inflation = reset_after, inflation
         self.max_inflations, self.confirm_steps = max_inflations, confirm_steps
         self._relin = (relinearise_velocity_std, relinearise_every, relinearise_shift)
-        self.phi_var = uniform_phi_var(N_PHI_INIT)
+        self._phi_var = uniform_phi_var(N_PHI_INIT)
         C = len(models)
         self.steps = 0                      # steps taken
         self.rows = 0                       # observation rows taken
@@ -125,17 +128,17 @@ class OnlineFilter:
         self._traj = np.full((64, 4), np.nan)
         self._times = np.zeros(64)
         self.initialised = np.zeros(C, bool)
-        self.good_since_init = np.zeros(C, int)
-        self.bad_since_init = np.zeros(C, int)
-        self.bad_run = np.zeros(C, int)
-        self.rows_since_init: list[list[int]] = [[] for _ in range(C)]
-        self.init_step = np.zeros(C, int)
-        self.last_bad_step = np.full(C, -10 ** 9)
-        self.reinit: list[int] = []
-        self.gauge_rows: list[int] = []     # accepted rows of the gauge camera
-        self.gauge_bad = self.inflations = 0
-        self.bad_rows: list[list[int]] = [[] for _ in range(C)]  # current rejection runs
-        self.gauge_bad_rows: list[int] = []
+        self._good_since_init = np.zeros(C, int)
+        self._bad_since_init = np.zeros(C, int)
+        self._bad_run = np.zeros(C, int)
+        self._rows_since_init: list[list[int]] = [[] for _ in range(C)]
+        self._init_step = np.zeros(C, int)
+        self._last_bad_step = np.full(C, -10 ** 9)
+        self._reinit: list[int] = []
+        self._gauge_rows: list[int] = []     # accepted rows of the gauge camera
+        self._gauge_bad = self.inflations = 0
+        self._bad_rows: list[list[int]] = [[] for _ in range(C)]  # current rejection runs
+        self._gauge_bad_rows: list[int] = []
         self.gauge, self.t0, self._start = -1, -1, 0
         self.closures: LoopClosures | None = None
         self._firsts: list[int] = []
@@ -210,8 +213,8 @@ class OnlineFilter:
         cl = self.closures
         if cl is not None and cl.check_moved(step, self.rows - 1, self.accepted,
                                              self.initialised, self.trajectory):
-            self.bad_run[:] = 0
-            self.gauge_bad = 0
+            self._bad_run[:] = 0
+            self._gauge_bad = 0
         self._traj[step] = self.backend.object_mean()
         self._times[step] = time.perf_counter() - tic
 
@@ -237,16 +240,16 @@ class OnlineFilter:
                 step, r, run, cause, self.accepted, self.initialised, self.trajectory, force):
             return False
         c = int(self._cam[r])
-        held = (self.bad_run[c], self.gauge_bad) if force and not self._accepted[r] else (0, 0)
-        self.bad_run[:] = 0
-        self.bad_run[c], self.gauge_bad = held
+        held = (self._bad_run[c], self._gauge_bad) if force and not self._accepted[r] else (0, 0)
+        self._bad_run[:] = 0
+        self._bad_run[c], self._gauge_bad = held
         return True
 
     def _restart(self, c: int, r: int) -> None:
         """Camera c starts again from row r, with this step's first observations."""
         self.backend.reset_camera(c)
         self.initialised[c] = False
-        self.reinit.append(c)
+        self._reinit.append(c)
         self._firsts.append(r)
         if self.closures is not None:
             self.closures.forget(c)
@@ -256,30 +259,30 @@ class OnlineFilter:
         if not self.initialised[c]:
             _place_object(b, self.models[c], o, self.pixel_std)
             self.initialised[c] = acc[r] = True
-            self.gauge_rows = [r]
+            self._gauge_rows = [r]
             return
         acc[r] = b.update_known(self.models[c], o, self.gate_d2)
         if acc[r]:
-            self.gauge_rows.append(r)
-            self.gauge_bad = 0
+            self._gauge_rows.append(r)
+            self._gauge_bad = 0
             return
-        self.gauge_bad += 1
-        self.gauge_bad_rows = (self.gauge_bad_rows if self.gauge_bad > 1 else []) + [r]
-        if (self.gauge_bad >= 2 and len(self.gauge_rows) > 1
-                and self._relinearise(step, r, self.gauge_bad_rows, "gauge",
-                                      self.gauge_bad >= self.reset_after)
+        self._gauge_bad += 1
+        self._gauge_bad_rows = (self._gauge_bad_rows if self._gauge_bad > 1 else []) + [r]
+        if (self._gauge_bad >= 2 and len(self._gauge_rows) > 1
+                and self._relinearise(step, r, self._gauge_bad_rows, "gauge",
+                                      self._gauge_bad >= self.reset_after)
                 and acc[r]):
-            self.gauge_rows.append(r)
+            self._gauge_rows.append(r)
             return
-        if len(self.gauge_rows) == 1 and self.gauge_bad >= 2:
+        if len(self._gauge_rows) == 1 and self._gauge_bad >= 2:
             # the gauge's first detection was false: place the object again from this one
             # (cameras started from the false position fail their own gate and restart by the
             # rule above)
-            acc[self.gauge_rows[0]] = False
+            acc[self._gauge_rows[0]] = False
             _place_object(b, self.models[c], o, self.pixel_std)
             acc[r] = True
-            self.gauge_rows, self.gauge_bad = [r], 0
-        elif self.gauge_bad >= self.reset_after:
+            self._gauge_rows, self._gauge_bad = [r], 0
+        elif self._gauge_bad >= self.reset_after:
             # the gauge cannot be wrong for this long: the filter is over-confident (a loop
             # closing on drift). Inflate the whole covariance (fading memory) until the
             # gauge's pixel passes the gate, instead of losing the gauge.
@@ -288,14 +291,14 @@ class OnlineFilter:
                 self.inflations += 1
                 if b.update_known(self.models[c], o, self.gate_d2):
                     acc[r] = True
-                    self.gauge_rows.append(r)
+                    self._gauge_rows.append(r)
                     break
-            self.gauge_bad = 0
+            self._gauge_bad = 0
 
     def _camera_row(self, step: int, r: int) -> None:
         c, acc = int(self._cam[r]), self._accepted
-        if self.good_since_init[c] == 0 and step - self.init_step[c] > self.confirm_steps:
-            acc[self.rows_since_init[c]] = False      # an unconfirmed start (see above)
+        if self._good_since_init[c] == 0 and step - self._init_step[c] > self.confirm_steps:
+            acc[self._rows_since_init[c]] = False      # an unconfirmed start (see above)
             self._restart(c, r)
             return
         ok = self.backend.update(c, self._uv[r], self.gate_d2)
@@ -303,31 +306,31 @@ class OnlineFilter:
         if ok:
             if self.closures is not None:
                 self.closures.observed(c)
-            self.rows_since_init[c].append(r)
-            self.good_since_init[c] += 1
-            self.bad_run[c] = 0
+            self._rows_since_init[c].append(r)
+            self._good_since_init[c] += 1
+            self._bad_run[c] = 0
             return
-        self.bad_since_init[c] += 1
+        self._bad_since_init[c] += 1
         # rejections count as a run only while they come close together: isolated false
         # detections scattered over the walk are no sign of a wrong mode
-        if step - self.last_bad_step[c] > self.confirm_steps:
-            self.bad_run[c] = 0
-        self.bad_run[c] += 1
-        self.bad_rows[c] = (self.bad_rows[c] if self.bad_run[c] > 1 else []) + [r]
-        self.last_bad_step[c] = step
-        if (self.bad_run[c] >= 2 and self.good_since_init[c] > 0 and self.closures is not None
+        if step - self._last_bad_step[c] > self.confirm_steps:
+            self._bad_run[c] = 0
+        self._bad_run[c] += 1
+        self._bad_rows[c] = (self._bad_rows[c] if self._bad_run[c] > 1 else []) + [r]
+        self._last_bad_step[c] = step
+        if (self._bad_run[c] >= 2 and self._good_since_init[c] > 0 and self.closures is not None
                 and self.closures.settled(c)
-                and self._relinearise(step, r, self.bad_rows[c], "gate",
-                                      self.bad_run[c] >= self.reset_after)
+                and self._relinearise(step, r, self._bad_rows[c], "gate",
+                                      self._bad_run[c] >= self.reset_after)
                 and acc[r]):
-            self.rows_since_init[c].append(r)
-            self.good_since_init[c] += 1
+            self._rows_since_init[c].append(r)
+            self._good_since_init[c] += 1
             return
-        if ((self.good_since_init[c] == 0 and self.bad_since_init[c] >= 2)
-                or self.bad_run[c] >= self.reset_after):
-            if self.good_since_init[c] == 0:
+        if ((self._good_since_init[c] == 0 and self._bad_since_init[c] >= 2)
+                or self._bad_run[c] >= self.reset_after):
+            if self._good_since_init[c] == 0:
                 # a false start: its first detection is not evidence
-                acc[self.rows_since_init[c]] = False
+                acc[self._rows_since_init[c]] = False
             self._restart(c, r)
 
     def _first_row(self, step: int, r: int) -> None:
@@ -338,11 +341,11 @@ class OnlineFilter:
         uvm = inverse_projection_uv(self.models[c], self._uv[r], self.pixel_std)
         if uvm is None:
             return
-        self.backend.init_camera(c, uvm[0], uvm[1], self.phi_var)
+        self.backend.init_camera(c, uvm[0], uvm[1], self._phi_var)
         self.initialised[c] = self._accepted[r] = True
-        self.good_since_init[c] = self.bad_since_init[c] = self.bad_run[c] = 0
-        self.rows_since_init[c] = [r]
-        self.init_step[c] = step
+        self._good_since_init[c] = self._bad_since_init[c] = self._bad_run[c] = 0
+        self._rows_since_init[c] = [r]
+        self._init_step[c] = step
 
     # -- read-out ---------------------------------------------------------------------------
     def poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
@@ -359,7 +362,7 @@ class OnlineFilter:
             raise SolverError("the filter diverged (non-finite object estimate)")
         return FilterRun(self.gauge, self.t0, traj, self.accepted.copy(),
                          self.initialised.copy(), self._times[:self.steps].copy(),
-                         self.backend, list(self.reinit), self.inflations,
+                         self.backend, list(self._reinit), self.inflations,
                          self.closures.steps if self.closures is not None else [])
 
 
