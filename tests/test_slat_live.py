@@ -99,6 +99,8 @@ def test_bad_detections_are_refused_with_what_was_expected(tower):
         f.step([0, 1], np.zeros((1, 2)))
     with pytest.raises(ValueError, match="camera index out of"):
         f.step([len(models)], np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="step 0: non-finite pixel for camera 1"):
+        f.step([0, 1], [[10.0, 20.0], [np.nan, 3.0]])
     f.step([], np.zeros((0, 2)))
     with pytest.raises(SolverError, match="nothing to localise"):
         f.result()

@@ -188,6 +188,9 @@ class OnlineFilter:
             raise ValueError(f"step {self.steps}: {cam.size} cameras for {uv.shape[0]} pixels")
         if cam.size and (cam.min() < 0 or cam.max() >= len(self.models)):
             raise ValueError(f"step {self.steps}: camera index out of 0..{len(self.models) - 1}")
+        if not np.all(np.isfinite(uv)):
+            raise ValueError(f"step {self.steps}: non-finite pixel for camera "
+                             f"{int(cam[~np.all(np.isfinite(uv), axis=1)][0])}")
         step = self.steps
         rows = self._append(step, cam, uv)
         self.steps += 1
