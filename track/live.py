@@ -10,8 +10,11 @@ live estimate is the KF's; the final estimate is ``rig slat`` (or the pipeline's
 the scenario :meth:`LiveSlat.scenario` returns.
 
 Before the walk's loops close, the 95 % regions of cameras seen one after another along a path
-can be too small (docs/benchmarks/slat.md, "Mid-walk"), so "done" is advice: the walk should
-still cover every camera and come back to where it started.
+can be too small (docs/benchmarks/slat.md, "Mid-walk"). On such layouts a region gets down to
+a useful "done" radius only once the loops have closed, so the advice held on seven synthetic
+walks (one camera of 270 called done was off by more than its radius, 0.101 m at 0.1 m:
+"Is the live stop advice premature?"); the walk should still cover every camera and come back
+to where it started.
 """
 
 from __future__ import annotations
