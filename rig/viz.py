@@ -44,6 +44,10 @@ class Viz:
         """Set the current time on a sequence timeline (e.g. ``"stage"``, ``"step"``)."""
         self.rec.set_time(timeline, sequence=int(value))
 
+    def end_timeline(self, timeline: str) -> None:
+        """Later logs no longer carry ``timeline`` (it stays where it was set)."""
+        self.rec.disable_timeline(timeline)
+
     def stamp(self, stamp_ns: int) -> None:
         self.rec.set_time("time", timestamp=np.datetime64(int(stamp_ns), "ns"))
 

@@ -39,5 +39,5 @@ def test_demo_writes_report_and_rrd(tmp_path):
     assert json.loads(proc.stdout)["heads"]["arrived"] == 6
     entities = load_rrd_entities(out / "demo.rrd")
     for e in ("/world/cameras/cam0", "/world/points", "/world/coverage",
-              "/world/slat/trajectory", "/lcd/cam0"):
+              "/world/slat/trajectory", "/slat/advice", "/lcd/cam0"):
         assert e in entities, (e, sorted(entities)[:20])

@@ -298,3 +298,22 @@ def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):
     assert "failed at step 3" in info["advice"]
     assert any("live estimate failed" in r.getMessage() and "SVD" in r.getMessage()
                for r in caplog.records)
+
+
+def test_the_walkers_advice_is_in_the_picture(tmp_path):
+    """What the SLAT stage told the walker goes into the run's rerun recording, on the walk's
+    own timeline."""
+    import json
+
+    from rig.pipeline.visualise import _slat
+    from rig.viz import Viz, load_rrd_entities
+
+    (tmp_path / "slat").mkdir()
+    (tmp_path / "slat" / "poses.json").write_text(json.dumps(
+        {"trajectory": [[0.0, 0.0], [0.1, 0.0]], "cameras": {}}))
+    (tmp_path / "slat" / "result.json").write_text(json.dumps(
+        {"live": {"said": [[7, "0/2 cameras known; not seen yet: cam0, cam1"],
+                           [14, "2/2 cameras known: the walk can stop"]]}}))
+    with Viz(tmp_path / "r.rrd") as viz:
+        _slat(viz, tmp_path)
+    assert {"/slat/advice", "/world/slat/trajectory"} <= load_rrd_entities(tmp_path / "r.rrd")

@@ -124,6 +124,7 @@ class _LiveAdvice:
         self.total = tr.steps
         self.every = max(1, round(ADVICE_EVERY_S / tr.step_s))
         self.steps, self.advice, self.done = 0, "", False
+        self.said: list[tuple[int, str]] = []       # (step, what the walker was told)
 
     def step(self, k: int, seen: dict[str, np.ndarray]) -> bool:
         """Step k's detections in (the steps before it without any); True once every camera
@@ -139,6 +140,7 @@ class _LiveAdvice:
             self.done = done
             if (k % self.every == self.every - 1 and not done) or (done and not was_done):
                 self.advice = self.live.advice()
+                self.said.append((k + 1, self.advice))
                 log.info("SLAT, step %d/%d: %s", k + 1, self.total, self.advice)
         except (SolverError, np.linalg.LinAlgError) as exc:
             # losing the advice must not lose the walk
@@ -146,11 +148,13 @@ class _LiveAdvice:
                         "advice for the %d steps left", k + 1, exc, self.total - k - 1)
             self.live, self.done = None, False
             self.advice = f"the live estimate failed at step {k + 1}"
+            self.said.append((k + 1, self.advice))
             self.steps = k + 1
         return self.done
 
     def info(self) -> dict[str, Any]:
-        return {"advice": self.advice, "known_live": None if self.live is None
+        return {"advice": self.advice, "said": [list(x) for x in self.said],
+                "known_live": None if self.live is None
                 else sum(s.done for s in self.live.status())}
 
 

@@ -75,6 +75,11 @@ def _slat(viz: Viz, root: Path) -> None:
             viz.ellipse(f"world/slat/{n}", np.asarray(rp[n]["xy"]), R @ cov @ R.T, z_m=0.02)
     pts = np.column_stack([traj, np.full(len(traj), 1.0)])
     viz.lines("world/slat/trajectory", [pts], colors=[_ORANGE], radius_m=0.01)
+    # what the walker was told during the walk, on the walk's own timeline
+    for step, text in read_json(root / "slat" / "result.json").get("live", {}).get("said", []):
+        viz.step("walk", int(step))
+        viz.text("slat/advice", f"step {step}: {text}")
+    viz.end_timeline("walk")
 
 
 def _coverage(viz: Viz, cfg: RigConfig, intr: dict, root: Path) -> None:
