@@ -78,14 +78,17 @@ class LiveSlat:
 
     def done(self) -> bool:
         """Every camera has seen the marker and is known well enough."""
-        return all(s.done for s in self.status())
+        # cheap while some camera is still unseen (most of a walk): no pose conversions
+        return bool(self.filter.initialised.all()) and all(s.done for s in self.status())
 
-    def next_targets(self) -> list[tuple[str, np.ndarray, float]]:
+    def next_targets(self, status: list[CameraStatus] | None = None
+                     ) -> list[tuple[str, np.ndarray, float]]:
         """(camera, point on the marker's plane it looks at (2,), distance from the marker
-        now in m) for the seen cameras not yet done, nearest first (gauge frame)."""
+        now in m) for the seen cameras not yet done, nearest first (gauge frame).
+        ``status``: :meth:`status` if the caller has it."""
         if self.filter.gauge < 0:
             return []
-        todo = [s.name for s in self.status() if not s.done]
+        todo = [s.name for s in (status or self.status()) if not s.done]
         here = self.filter.backend.object_mean()[:2]
         return [(n, xy, float(np.linalg.norm(xy - here)))
                 for n, xy in where_to_walk(self.poses(), self.models, todo, here,
@@ -113,7 +116,7 @@ class LiveSlat:
         head = f"{done}/{len(st)} cameras known"
         if done == len(st):
             return head + ": every camera is known well enough, the walk can stop"
-        near = [f"{n} ({d:.1f} m away)" for n, _, d in self.next_targets()[:3]]
+        near = [f"{n} ({d:.1f} m away)" for n, _, d in self.next_targets(st)[:3]]
         if near:
             head += "; walk to " + ", ".join(near)
         if unseen:
