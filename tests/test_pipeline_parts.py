@@ -277,6 +277,9 @@ def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):
             raise np.linalg.LinAlgError("SVD did not converge")
 
     monkeypatch.setattr(LiveSlat, "step", failing_step)
+    clock = [0.0]      # a fake clock: no step is late, however loaded the machine
+    monkeypatch.setattr(stage_slat.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(stage_slat.time, "sleep", lambda s: clock.__setitem__(0, clock[0] + s))
     grabs = []
 
     class Cam:
@@ -286,7 +289,7 @@ def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):
 
     cfg = load_config(Path(__file__).parents[1] / "rig" / "demo" / "sim-rig.toml")
     cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, steps=8,
-                                                                step_s=1e-3))
+                                                                step_s=0.25))
     session = types.SimpleNamespace(config=cfg, cameras={"cam0": Cam()}, simulated=False,
                                     world=None)
     K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
