@@ -61,6 +61,16 @@ class ChangeGatedMarker:
             raise ValueError(f"a background needs 3 or more frames, got {len(frames)}")
         return cls(np.median(np.stack(frames), axis=0).astype(np.uint8), spec, **kw)
 
+    @classmethod
+    def from_walk(cls, frames: Sequence, spec: MarkerSpec = RED, read=None,
+                  **kw) -> ChangeGatedMarker:
+        """The background of a walk: the median of up to 9 of its ``frames`` spread evenly over
+        it (:func:`background_picks`); ``read`` turns an item of ``frames`` into its image, for
+        frames not decoded yet (only the picked ones are)."""
+        pick = [frames[j] for j in background_picks(len(frames))]
+        return cls.from_frames([read(f) for f in pick] if read is not None else pick, spec,
+                               **kw)
+
     def detect(self, image: np.ndarray) -> np.ndarray | None:
         """Pixel (2,) of the marker's centre, or None."""
         if image.shape != self.background.shape:

@@ -109,10 +109,8 @@ def _detector(rec, frames, spec, plain: bool):
     """image -> marker pixel or None for one camera's frames: change-gated against the median
     of frames spread over the recording, or (``plain``, or fewer than 3 frames) colour alone."""
     from track.marker import detect_marker
-    from track.marker_background import ChangeGatedMarker, background_picks
+    from track.marker_background import ChangeGatedMarker
 
     if plain or len(frames) < 3:
         return lambda img: detect_marker(img, spec)
-    gated = ChangeGatedMarker.from_frames(
-        [rec.read_image(frames[j]) for j in background_picks(len(frames))], spec)
-    return gated.detect
+    return ChangeGatedMarker.from_walk(frames, spec, read=rec.read_image).detect

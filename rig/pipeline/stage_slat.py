@@ -28,7 +28,7 @@ from rig.progress import progress
 from track.gauge import align_rigid
 from track.live import LiveSlat
 from track.marker import MarkerSpec
-from track.marker_background import ChangeGatedMarker, background_picks, clear_of_border
+from track.marker_background import ChangeGatedMarker, clear_of_border
 from track.scenario import Scenario, ScenarioCamera, write_result, write_scenario
 from track.slat import solve
 
@@ -88,7 +88,7 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
             f = frames[name]
             f.append(img)
             if len(f) % BACKGROUND_EVERY == 1 and len(f) >= 3:
-                live_det[name] = _gated(f, spec)
+                live_det[name] = ChangeGatedMarker.from_walk(f, spec)
             uv = live_det[name].detect(img) if live_det[name] is not None else None
             if uv is not None and clear_of_border(uv, img.shape):
                 seen[name] = uv
@@ -99,7 +99,7 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
     ts, cs, uvs = [], [], []
     for i, name in enumerate(names):
         f = frames.pop(name)
-        det = _gated(f, spec)
+        det = ChangeGatedMarker.from_walk(f, spec)
         for j, img in enumerate(f):
             uv = det.detect(img)
             if uv is not None and clear_of_border(uv, img.shape):
@@ -156,11 +156,6 @@ class _LiveAdvice:
         return {"advice": self.advice, "said": [list(x) for x in self.said],
                 "known_live": None if self.live is None
                 else sum(s.done for s in self.live.status())}
-
-
-def _gated(frames: list[np.ndarray], spec: MarkerSpec) -> ChangeGatedMarker:
-    return ChangeGatedMarker.from_frames([frames[j] for j in background_picks(len(frames))],
-                                         spec)
 
 
 def _cameras(session: Session, intr: dict, names: list[str]) -> dict[str, ScenarioCamera]:
