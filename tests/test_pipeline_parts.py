@@ -209,20 +209,43 @@ def test_the_walk_ends_once_the_live_estimate_knows_every_camera(caplog):
     assert f"SLAT, step {info['steps_walked']}/" in said[-1]
 
 
+def _fake_clock(monkeypatch, t0: float) -> list[float]:
+    """The SLAT stage's clock, under the test's control: sleeping advances it."""
+    from rig.pipeline import stage_slat
+
+    clock = [t0]
+    monkeypatch.setattr(stage_slat.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(stage_slat.time, "sleep", lambda s: clock.__setitem__(0, clock[0] + s))
+    return clock
+
+
+def _real_walk(cam, steps: int):
+    """A one-camera real-rig session (no world) walking ``steps`` steps of 0.25 s, and its
+    SLAT camera (64 x 48 pixels)."""
+    import types
+    from pathlib import Path
+
+    from rig.config import load_config
+    from track.scenario import ScenarioCamera
+
+    cfg = load_config(Path(__file__).parents[1] / "rig" / "demo" / "sim-rig.toml")
+    cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, steps=steps,
+                                                                step_s=0.25))
+    session = types.SimpleNamespace(config=cfg, cameras={"cam0": cam}, simulated=False,
+                                    world=None)
+    K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
+    return session, {"cam0": ScenarioCamera(K, np.zeros(5), (64, 48), 2.4, np.radians(35.0))}
+
+
 def test_a_real_walk_steps_on_a_fixed_clock(monkeypatch):
     """On a real rig the walk's steps start every step_s whatever the grabbing, detection and
     live filter take (a fake clock: each grab takes 30 ms), and a step whose time has passed
     gets no frames."""
     import types
-    from pathlib import Path
 
-    from rig.config import load_config
     from rig.pipeline import stage_slat
-    from track.scenario import ScenarioCamera
 
-    clock = [100.0]
-    monkeypatch.setattr(stage_slat.time, "monotonic", lambda: clock[0])
-    monkeypatch.setattr(stage_slat.time, "sleep", lambda s: clock.__setitem__(0, clock[0] + s))
+    clock = _fake_clock(monkeypatch, 100.0)
     starts = []
 
     class Cam:
@@ -234,13 +257,7 @@ def test_a_real_walk_steps_on_a_fixed_clock(monkeypatch):
                 cv2.circle(img, (9 + 5 * len(starts), 24), 3, (0, 0, 255), -1)
             return types.SimpleNamespace(image=img)
 
-    cfg = load_config(Path(__file__).parents[1] / "rig" / "demo" / "sim-rig.toml")
-    cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, steps=6,
-                                                                step_s=0.25))
-    session = types.SimpleNamespace(config=cfg, cameras={"cam0": Cam()}, simulated=False,
-                                    world=None)
-    K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
-    cams = {"cam0": ScenarioCamera(K, np.zeros(5), (64, 48), 2.4, np.radians(35.0))}
+    session, cams = _real_walk(Cam(), 6)
     slow = 0
     ts, _, _, info = stage_slat._observe(session, cams)
     np.testing.assert_allclose(starts, 100.0 + 0.25 * np.arange(6), atol=1e-9)
@@ -262,12 +279,9 @@ def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):
     every step is still grabbed and the stage's final detection runs."""
     import logging
     import types
-    from pathlib import Path
 
-    from rig.config import load_config
     from rig.pipeline import stage_slat
     from track.live import LiveSlat
-    from track.scenario import ScenarioCamera
 
     calls = []
 
@@ -277,9 +291,7 @@ def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):
             raise np.linalg.LinAlgError("SVD did not converge")
 
     monkeypatch.setattr(LiveSlat, "step", failing_step)
-    clock = [0.0]      # a fake clock: no step is late, however loaded the machine
-    monkeypatch.setattr(stage_slat.time, "monotonic", lambda: clock[0])
-    monkeypatch.setattr(stage_slat.time, "sleep", lambda s: clock.__setitem__(0, clock[0] + s))
+    _fake_clock(monkeypatch, 0.0)      # no step is late, however loaded the machine
     grabs = []
 
     class Cam:
@@ -287,13 +299,7 @@ def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):
             grabs.append(1)
             return types.SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8))
 
-    cfg = load_config(Path(__file__).parents[1] / "rig" / "demo" / "sim-rig.toml")
-    cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, steps=8,
-                                                                step_s=0.25))
-    session = types.SimpleNamespace(config=cfg, cameras={"cam0": Cam()}, simulated=False,
-                                    world=None)
-    K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
-    cams = {"cam0": ScenarioCamera(K, np.zeros(5), (64, 48), 2.4, np.radians(35.0))}
+    session, cams = _real_walk(Cam(), 8)
     with caplog.at_level(logging.WARNING, logger="rig.pipeline"):
         _, _, _, info = stage_slat._observe(session, cams)
     assert len(grabs) == 8 and len(calls) == 3
