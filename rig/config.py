@@ -86,6 +86,8 @@ class TrackingConfig:
     velocity_noise_std: float = 0.05   # std of the velocity change per step (m)
     done_radius_m: float = 0.10        # a camera is known when its 95 % region is this small
     stop_when_done: bool = False       # end the walk early once every camera is known
+    walk_page: str = "local"           # the walker's page on a real rig: off | local | lan
+    walk_page_port: int = 0            # its TCP port (0: any free port)
 
 
 @dataclass(frozen=True)
@@ -166,7 +168,8 @@ def _parse(doc: Mapping, p: Path, at: Where) -> RigConfig:
 def _tracking(t: Mapping, at: Where) -> TrackingConfig:
     d = TrackingConfig()
     _known(t, {"marker", "marker_height_m", "step_s", "steps", "method", "clique_size",
-               "pixel_noise_std", "velocity_noise_std", "done_radius_m", "stop_when_done"}, at)
+               "pixel_noise_std", "velocity_noise_std", "done_radius_m", "stop_when_done",
+               "walk_page", "walk_page_port"}, at)
     marker = string(t.get("marker", d.marker), at / "marker")
     if not re.match(r"^\d+-\d+(:\d+(:\d+)?)?$", marker):
         raise (at / "marker").expected("an HSV hue range HLO-HHI[:SMIN[:VMIN]], e.g. '170-10'",
@@ -186,7 +189,11 @@ def _tracking(t: Mapping, at: Where) -> TrackingConfig:
         done_radius_m=number(t.get("done_radius_m", d.done_radius_m), at / "done_radius_m",
                              positive=True),
         stop_when_done=boolean(t.get("stop_when_done", d.stop_when_done),
-                               at / "stop_when_done"))
+                               at / "stop_when_done"),
+        walk_page=choice(t.get("walk_page", d.walk_page), at / "walk_page",
+                         ("off", "local", "lan")),
+        walk_page_port=integer(t.get("walk_page_port", d.walk_page_port),
+                               at / "walk_page_port", min=0, max=65535))
 
 
 def _room(value: Any, at: Where) -> RoomConfig:

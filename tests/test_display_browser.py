@@ -1,4 +1,5 @@
-"""The pattern page in a real headless Chromium: 1:1 device pixels, driven by the server."""
+"""The rig's pages in a real headless Chromium: the pattern at 1:1 device pixels, driven by the
+server; the walker's page, whose disc the tracker takes for the marker."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import numpy as np
 import pytest
 
 from calibrate.pattern import generate_pattern
-from rig.display import DisplayServer
+from rig.display import DisplayServer, WalkPage
+from track.marker import MarkerSpec, detect_marker
 
 pytestmark = pytest.mark.browser
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -38,11 +40,11 @@ def _chromium(tmp_path, url, *extra):
     return r
 
 
-def _screenshot(tmp_path, url):
+def _screenshot(tmp_path, url, flags=cv2.IMREAD_GRAYSCALE):
     shot = tmp_path / "shot.png"
     _chromium(tmp_path, url, f"--screenshot={shot}")
-    img = cv2.imread(str(shot), cv2.IMREAD_GRAYSCALE)
-    assert img is not None and img.shape == (H, W)
+    img = cv2.imread(str(shot), flags)
+    assert img is not None and img.shape[:2] == (H, W)
     return img
 
 
@@ -80,3 +82,25 @@ def test_dom_records_what_is_shown(server, tmp_path):
     server.show_pattern(3)
     dom = _chromium(tmp_path, server.url(), "--dump-dom").stdout
     assert 'data-shown="pattern:3"' in dom and 'src="pattern/3.png"' in dom
+
+
+@pytest.mark.parametrize("colour", ["170-10", "50-70:100:60"])
+def test_the_walkers_page_is_the_marker_and_says_what_is_left(tmp_path, colour):
+    """A screen showing the walker's page is found by the tracker's own detector, at the
+    disc's centre (56 % of the short side, 60 % down), the advice text around it not taken
+    for the marker; the page shows the advice and the step."""
+    spec = MarkerSpec.parse(colour)
+    with WalkPage(spec, steps=120) as page:
+        page.show(step=17, advice="2/6 cameras known; walk to cam4 (0.8 m away)")
+        shot = _screenshot(tmp_path, page.url(), cv2.IMREAD_COLOR)
+        uv = detect_marker(shot, spec)
+        assert uv is not None and np.allclose(uv, (W / 2, 0.6 * H), atol=1.0), uv
+        hsv = cv2.cvtColor(shot, cv2.COLOR_BGR2HSV)
+        assert (hsv[..., 1] > spec.sat_min).mean() == pytest.approx(
+            np.pi * (0.28 * H) ** 2 / (W * H), rel=0.05)       # the disc and nothing else
+        dom = _chromium(tmp_path, page.url(), "--dump-dom").stdout
+        assert "walk to cam4 (0.8 m away)" in dom and "step 17 of 120" in dom
+        page.show(step=40, advice="6/6 cameras known; the walk can stop", done=True,
+                  ended=True)
+        dom = _chromium(tmp_path, page.url(), "--dump-dom").stdout
+        assert "The walk is over. 6/6 cameras known" in dom and "ended at step 40" in dom

@@ -75,6 +75,10 @@ def test_good(tmp_path):
      ":20: tracking.stop_when_done", "expected true or false"),
     (('head = "h0"', 'head = "h0"\n\n[tracking]\ndone_radius_m = 0'),
      ":20: tracking.done_radius_m", "expected a positive number"),
+    (('head = "h0"', 'head = "h0"\n\n[tracking]\nwalk_page = "phone"'),
+     ":20: tracking.walk_page", "expected one of 'off', 'local', 'lan'"),
+    (('head = "h0"', 'head = "h0"\n\n[tracking]\nwalk_page_port = 70000'),
+     ":20: tracking.walk_page_port", "expected an integer <= 65535"),
 ])
 def test_errors_name_line_and_field(tmp_path, edit, where, what):
     p = _write(tmp_path, GOOD.replace(*edit))

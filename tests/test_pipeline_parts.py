@@ -274,6 +274,86 @@ def test_a_real_walk_steps_on_a_fixed_clock(monkeypatch):
     assert ts == [0, 1, 2, 4, 5]      # each detection at the step its frame was grabbed for
 
 
+def test_the_walker_sees_the_advice_on_the_walk_page(monkeypatch, caplog):
+    """On a real rig the walk serves the walker's page (its URL in the log): during the walk
+    it shows each step and what the log says is left; when the walk ends it says so, and the
+    stage stops serving it. With walk_page = "off" there is none."""
+    import json
+    import logging
+    import types
+    import urllib.error
+    import urllib.request
+
+    from rig.pipeline import stage_slat
+
+    pages = []
+
+    class Page(stage_slat.WalkPage):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            pages.append(self)
+
+    def fetch():
+        with urllib.request.urlopen(pages[0].url() + "walk.json", timeout=5) as r:
+            return json.loads(r.read())
+
+    monkeypatch.setattr(stage_slat, "WalkPage", Page)
+    monkeypatch.setattr(stage_slat, "ADVICE_EVERY_S", 0.5)    # advice every 2 steps
+    _fake_clock(monkeypatch, 0.0)
+    seen = []
+
+    class Cam:
+        def grab(self):
+            seen.append(fetch())
+            return types.SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8))
+
+    session, cams = _real_walk(Cam(), 6)
+    with caplog.at_level(logging.INFO, logger="rig.pipeline"):
+        _, _, _, info = stage_slat._observe(session, cams)
+    assert len(pages) == 1 and any(pages[0].url() in r.getMessage() for r in caplog.records)
+    assert [s["step"] for s in seen] == [0, 1, 2, 3, 4, 5]
+    assert seen[2]["advice"] == "0/1 cameras known; not seen yet: cam0" == info["advice"]
+    assert not any(s["ended"] for s in seen) and seen[0]["marker"] == "#ff0000"
+    last = pages[0].state()
+    assert last["ended"] and last["step"] == 6 and last["advice"] == info["advice"]
+    with pytest.raises(urllib.error.URLError):
+        fetch()                        # no longer served
+    pages.clear()
+    session.config = dataclasses.replace(session.config, tracking=dataclasses.replace(
+        session.config.tracking, walk_page="off"))
+    seen.clear()
+    Cam.grab = lambda self: types.SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8))
+    stage_slat._observe(session, cams)
+    assert pages == []
+
+
+def test_a_busy_walk_page_port_is_a_config_error():
+    """The walker's page on a port another program holds: a one-line error naming the field,
+    before any step is walked."""
+    import socket
+
+    from drivers.errors import ConfigError
+    from rig.pipeline import stage_slat
+
+    grabs = []
+
+    class Cam:
+        def grab(self):
+            grabs.append(1)
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        session, cams = _real_walk(Cam(), 4)
+        session.config = dataclasses.replace(session.config, tracking=dataclasses.replace(
+            session.config.tracking, walk_page_port=held.getsockname()[1]))
+        with pytest.raises(ConfigError) as e:
+            stage_slat._observe(session, cams)
+    msg = str(e.value)
+    assert "tracking.walk_page_port" in msg and "cannot serve the walker's page" in msg, msg
+    assert "\n" not in msg and grabs == []
+
+
 def test_a_failing_live_estimate_does_not_lose_the_walk(monkeypatch, caplog):
     """The live KF failing mid-walk (injected at its 3rd step) costs the advice, not the walk:
     every step is still grabbed and the stage's final detection runs."""

@@ -40,6 +40,19 @@ class MarkerSpec:
             raise ValueError(f"hue must be 0-179, saturation/value 0-255, got {text!r}")
         return cls(lo, hi, s, v)
 
+    @property
+    def hue_mid(self) -> int:
+        """The hue in the middle of the range (through 0 when it wraps), OpenCV units."""
+        hi = self.hue_hi + (180 if self.hue_lo > self.hue_hi else 0)
+        return (self.hue_lo + hi) // 2 % 180
+
+    def display_bgr(self) -> tuple[int, int, int]:
+        """The colour to show on a screen carried as the marker: this range's middle hue at
+        full saturation and value, as far from every threshold as a screen can be."""
+        hsv = np.array([[[self.hue_mid, 255, 255]]], np.uint8)
+        b, g, r = cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0]
+        return int(b), int(g), int(r)
+
 
 def detect_marker(image: np.ndarray, spec: MarkerSpec = MarkerSpec()) -> np.ndarray | None:
     """Pixel (2,) of the marker's centre in a BGR (or grey: always None) image, or None."""

@@ -6,33 +6,27 @@ camera far away) or one frame of the structured-light sequence; it then posts a 
 saying what it shows and on what screen. The calibration calls :meth:`DisplayServer.show_pattern`
 / :meth:`show_sequence_frame` and reads :meth:`DisplayServer.status`.
 
-Safety: every URL carries a random token (``/t/<token>/...``); anything else is 404. The only
-request with a body the server accepts is the page's status message: ``POST .../status``, JSON
-of at most 2 KB with known fields of the right types. Binding to the LAN is opt-in
-(``lan=True``); the default is loopback.
+Safety (with :mod:`rig.display.token_http`, which serves it): every URL carries a random token;
+the only request with a body the server accepts is the page's status message:
+``POST .../status``, JSON of at most 2 KB with known fields of the right types. Binding to the
+LAN is opt-in (``lan=True``); the default is loopback.
 """
 
 from __future__ import annotations
 
 import json
-import secrets
-import socket
-import threading
 import time
-from http import HTTPStatus
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from importlib import resources
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 
 from calibrate.pattern import Pattern
 from calibrate.structured_light import Sequence, make_sequence
+from rig.display.token_http import TokenServer
 
 __all__ = ["DisplayServer", "scale_for_view"]
 
-MAX_STATUS_BYTES = 2048
 _STATUS_FIELDS = {"shown": str, "scale": int, "frame": int, "version": int, "screen_w": int,
                   "screen_h": int, "dpr": (int, float), "fullscreen": bool, "t_ms": (int, float),
                   "error": str}
@@ -58,7 +52,7 @@ def _png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-class DisplayServer:
+class DisplayServer(TokenServer):
     """Serve ``pattern`` (and its sequence) to a browser; see the module docstring.
 
     Parameters
@@ -68,23 +62,21 @@ class DisplayServer:
     lan : bind all interfaces (the page is reachable from other devices) instead of loopback.
     """
 
+    ASSETS: ClassVar[dict[str, tuple[str, str]]] = {
+        "": ("page.html", "text/html; charset=utf-8"),
+        "page.js": ("page.js", "text/javascript; charset=utf-8")}
+    POSTS: ClassVar[frozenset[str]] = frozenset({"status"})
+
     def __init__(self, pattern: Pattern, *, port: int = 0, lan: bool = False,
                  period_px: int = 16, steps: int = 6) -> None:
+        super().__init__(port=port, lan=lan)
         self.pattern = pattern
-        self.token = secrets.token_urlsafe(16)
-        self.lan = lan
-        self._lock = threading.Lock()
         self._state: dict[str, Any] = {"mode": "pattern", "scale": 1, "frame": 0, "version": 1}
         self._status: dict[str, Any] | None = None
         self._status_log: list[dict[str, Any]] = []
         self._seq: Sequence | None = None
         self._seq_args = (period_px, steps)
         self._png_cache: dict[tuple, bytes] = {}
-        host = "0.0.0.0" if lan else "127.0.0.1"
-        self.httpd = ThreadingHTTPServer((host, port), _handler(self))
-        self.httpd.daemon_threads = True
-        self.port = self.httpd.server_address[1]
-        self._thread: threading.Thread | None = None
 
     # -- driving the page (called by the calibration) ----------------------------------------
     def show_pattern(self, scale: int = 1) -> int:
@@ -128,29 +120,22 @@ class DisplayServer:
             self._seq = make_sequence(w, h, period_px=self._seq_args[0], steps=self._seq_args[1])
         return self._seq
 
-    # -- serving ------------------------------------------------------------------------------
-    def url(self, host: str | None = None) -> str:
-        if host is None:
-            host = _lan_address() if self.lan else "127.0.0.1"
-        return f"http://{host}:{self.port}/t/{self.token}/"
+    # -- the server's hooks -------------------------------------------------------------------
+    def _get(self, path: str) -> tuple[bytes, str] | None:
+        if path == "state.json":
+            st = self.state()
+            st["width_px"], st["height_px"] = self.pattern.size_px
+            return json.dumps(st).encode(), "application/json"
+        parts = path.split("/")
+        if len(parts) == 2 and parts[0] in ("pattern", "sequence") and parts[1].endswith(
+                ".png") and parts[1][:-4].isdigit():
+            data = self.image_png(parts[0], int(parts[1][:-4]))
+            if data is not None:
+                return data, "image/png"
+        return None
 
-    def start(self) -> DisplayServer:
-        self._thread = threading.Thread(target=self.httpd.serve_forever, name="rig-display",
-                                        daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
-
-    def __enter__(self) -> DisplayServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+    def _post(self, path: str, body: bytes) -> str | None:
+        return self.accept_status(body)
 
     # -- internals ----------------------------------------------------------------------------
     def _set(self, **kw: Any) -> int:
@@ -215,91 +200,3 @@ class DisplayServer:
             self._status_log.append(clean)
             del self._status_log[:-1000]
         return None
-
-
-def _lan_address() -> str:
-    # The address other devices reach us at: the one a UDP socket picks for an outside route
-    # (nothing is sent).
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.connect(("192.0.2.1", 9))
-        return s.getsockname()[0]
-    except OSError:
-        return socket.gethostbyname(socket.gethostname())
-    finally:
-        s.close()
-
-
-def _asset(name: str) -> bytes:
-    return resources.files("rig.display").joinpath(name).read_bytes()
-
-
-def _handler(server: DisplayServer) -> type[BaseHTTPRequestHandler]:
-    assets = {"": ("page.html", "text/html; charset=utf-8"),
-              "page.js": ("page.js", "text/javascript; charset=utf-8")}
-
-    class Handler(BaseHTTPRequestHandler):
-        server_version = "rig-display"
-        sys_version = ""
-
-        def log_message(self, format: str, *args: Any) -> None:
-            pass  # the page polls ~10 times a second: no access log
-
-        def _send(self, code: int, body: bytes, ctype: str = "text/plain") -> None:
-            self.send_response(code)
-            self.send_header("Content-Type", ctype)
-            self.send_header("Content-Length", str(len(body)))
-            self.send_header("Cache-Control", "no-store")
-            self.send_header("X-Content-Type-Options", "nosniff")
-            self.send_header("Content-Security-Policy",
-                             "default-src 'self'; img-src 'self'; style-src 'unsafe-inline'")
-            self.end_headers()
-            self.wfile.write(body)
-
-        def _path(self) -> str | None:
-            prefix = f"/t/{server.token}/"
-            path = self.path.split("?", 1)[0]
-            if not path.startswith(prefix):
-                return None
-            return path[len(prefix):]
-
-        def do_GET(self) -> None:
-            p = self._path()
-            if p is None:
-                return self._send(HTTPStatus.NOT_FOUND, b"not found")
-            if p in assets:
-                name, ctype = assets[p]
-                return self._send(HTTPStatus.OK, _asset(name), ctype)
-            if p == "state.json":
-                st = server.state()
-                st["width_px"], st["height_px"] = server.pattern.size_px
-                return self._send(HTTPStatus.OK, json.dumps(st).encode(), "application/json")
-            parts = p.split("/")
-            if len(parts) == 2 and parts[0] in ("pattern", "sequence") and parts[1].endswith(
-                    ".png") and parts[1][:-4].isdigit():
-                data = server.image_png(parts[0], int(parts[1][:-4]))
-                if data is not None:
-                    return self._send(HTTPStatus.OK, data, "image/png")
-            return self._send(HTTPStatus.NOT_FOUND, b"not found")
-
-        def do_POST(self) -> None:
-            p = self._path()
-            if p != "status":
-                return self._send(HTTPStatus.NOT_FOUND, b"not found")
-            try:
-                n = int(self.headers.get("Content-Length", "-1"))
-            except ValueError:
-                n = -1
-            if n < 0 or n > MAX_STATUS_BYTES:
-                return self._send(HTTPStatus.REQUEST_ENTITY_TOO_LARGE, b"status too large")
-            err = server.accept_status(self.rfile.read(n))
-            if err:
-                return self._send(HTTPStatus.BAD_REQUEST, err.encode())
-            return self._send(HTTPStatus.NO_CONTENT, b"")
-
-        def _refuse(self) -> None:
-            self._send(HTTPStatus.METHOD_NOT_ALLOWED, b"method not allowed")
-
-        do_PUT = do_DELETE = do_PATCH = _refuse
-
-    return Handler

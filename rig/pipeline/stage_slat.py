@@ -21,6 +21,7 @@ from calibrate.extrinsics_file import CameraPose, read_extrinsics
 from drivers.errors import CalibrationError, ConfigError, SolverError
 from drivers.files import read_json, write_json
 from drivers.kinematics import R0_SLAT
+from rig.display import WalkPage
 from rig.pipeline import stage_intrinsics
 from rig.pipeline.runner import Context
 from rig.pipeline.session import Session
@@ -51,7 +52,8 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
 
     While the marker is walked, :class:`track.live.LiveSlat` runs on each step's detections
     (against a background of the frames so far) and the walker is told every
-    ``ADVICE_EVERY_S`` which cameras still need the marker and where they look; with
+    ``ADVICE_EVERY_S`` which cameras still need the marker and where they look, in the log and,
+    on a real rig, on the walker's page (:class:`rig.display.WalkPage`); with
     ``tracking.stop_when_done`` the walk ends once every camera is known. The frames are
     kept until the walk ends: each camera's background for the final detection is the
     per-pixel median of frames spread over the whole walk, gating the colour detection to
@@ -60,9 +62,37 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
     tr = session.config.tracking
     spec = MarkerSpec.parse(tr.marker)
     names = list(cams)
+    page = None if session.simulated else _walk_page(session, spec)
+    advice = _LiveAdvice(cams, tr, page)
+    try:
+        return _walk(session, names, spec, advice)
+    finally:
+        if page is not None:
+            page.stop()
+
+
+def _walk_page(session: Session, spec: MarkerSpec) -> WalkPage | None:
+    """The walker's page, serving (None with ``walk_page = "off"``)."""
+    tr = session.config.tracking
+    if tr.walk_page == "off":
+        return None
+    try:
+        page = WalkPage(spec, steps=tr.steps, port=tr.walk_page_port,
+                        lan=tr.walk_page == "lan").start()
+    except OSError as exc:
+        raise ConfigError(f"cannot serve the walker's page on port {tr.walk_page_port}: "
+                          f"{exc.strerror or exc}", file=str(session.config.path),
+                          field="tracking.walk_page_port") from None
+    log.info("the walker's page (the marker and what is left): %s; open it on the screen "
+             "you carry, tap it for full screen", page.url())
+    return page
+
+
+def _walk(session: Session, names: list[str], spec: MarkerSpec, advice: _LiveAdvice
+          ) -> tuple[list[int], list[int], list[np.ndarray], dict[str, Any]]:
+    tr = session.config.tracking
     frames: dict[str, list[np.ndarray]] = {n: [] for n in names}
     steps: list[int] = []                # the time step of each grab
-    advice = _LiveAdvice(cams, tr)
     live_det: dict[str, ChangeGatedMarker | None] = dict.fromkeys(names)
     t0 = None
     if session.simulated:
@@ -96,6 +126,7 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
             log.info("every camera is known after %d of %d steps: the walk ends", k + 1,
                      tr.steps)
             break
+    advice.end()
     ts, cs, uvs = [], [], []
     for i, name in enumerate(names):
         f = frames.pop(name)
@@ -114,10 +145,13 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
 
 class _LiveAdvice:
     """The live estimate during the walk and what the walker is told (every
-    ``ADVICE_EVERY_S``, and when the last camera becomes known). It is advice: if it fails,
-    it says so once and goes quiet, and the walk goes on."""
+    ``ADVICE_EVERY_S``, and when the last camera becomes known), in the log and on ``page``
+    (each step). It is advice: if it fails, it says so once and goes quiet, and the walk goes
+    on."""
 
-    def __init__(self, cams: dict[str, ScenarioCamera], tr) -> None:
+    def __init__(self, cams: dict[str, ScenarioCamera], tr, page: WalkPage | None = None
+                 ) -> None:
+        self.page = page
         self.live: LiveSlat | None = LiveSlat(cams, tr.marker_height_m, tr.pixel_noise_std,
                                               tr.velocity_noise_std,
                                               max_radius_m=tr.done_radius_m)
@@ -129,6 +163,18 @@ class _LiveAdvice:
     def step(self, k: int, seen: dict[str, np.ndarray]) -> bool:
         """Step k's detections in (the steps before it without any); True once every camera
         is known."""
+        done = self._step(k, seen)
+        if self.page is not None:
+            self.page.show(step=k + 1, advice=self.advice or None, done=done)
+        return done
+
+    def end(self) -> None:
+        """The walk is over (the page says so until the stage stops serving it)."""
+        if self.page is not None:
+            self.page.show(step=self.steps, advice=self.advice or None, done=self.done,
+                           ended=True)
+
+    def _step(self, k: int, seen: dict[str, np.ndarray]) -> bool:
         if self.live is None:
             self.steps = k + 1
             return False
