@@ -1,4 +1,5 @@
-"""The pattern display server without a browser: token, state, images, status validation."""
+"""The pattern display server without a browser: token, state, images, status validation
+(the token and binding also for the walker's page, which shares the server)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import numpy as np
 import pytest
 
 from calibrate.pattern import generate_pattern
-from rig.display import DisplayServer, scale_for_view
+from rig.display import DisplayServer, WalkPage, scale_for_view
+from track.marker import MarkerSpec
 
 
 @pytest.fixture(scope="module")
@@ -34,20 +36,32 @@ def _post(url, body: bytes, ctype="application/json"):
         return e.code, e.read()
 
 
-def test_loopback_by_default_and_token_required(server):
-    assert server.httpd.server_address[0] == "127.0.0.1"
-    assert server.url().startswith("http://127.0.0.1:")
-    base = f"http://127.0.0.1:{server.port}"
-    for path in ("/", "/page.js", "/state.json", "/t/wrong-token/", f"/t/{server.token}x/"):
-        with pytest.raises(urllib.error.HTTPError) as e:
-            _get(base + path)
-        assert e.value.code == 404
-    code, body, headers = _get(server.url())
-    assert code == 200 and b"page.js" in body
-    assert "default-src 'self'" in headers["Content-Security-Policy"]
-    other = DisplayServer(server.pattern)
-    assert other.token != server.token and len(server.token) >= 20
-    other.httpd.server_close()
+@pytest.mark.parametrize("page", ["pattern", "walk"])
+def test_loopback_by_default_and_token_required(page):
+    """Both of the rig's pages (TokenServer): loopback unless asked, nothing without the
+    token, a fresh token per server, a strict content security policy."""
+    if page == "pattern":
+        make = lambda: DisplayServer(generate_pattern(64, 64, 0.2))       # noqa: E731
+        asset, state = "page.js", "state.json"
+    else:
+        make = lambda: WalkPage(MarkerSpec.parse("170-10"), steps=40)     # noqa: E731
+        asset, state = "walk.js", "walk.json"
+    with make() as server:
+        assert server.httpd.server_address[0] == "127.0.0.1"
+        assert server.url().startswith("http://127.0.0.1:")
+        base = f"http://127.0.0.1:{server.port}"
+        for path in ("/", f"/{asset}", f"/{state}", f"/t/wrong-token/{state}",
+                     f"/t/{server.token}x/"):
+            with pytest.raises(urllib.error.HTTPError) as e:
+                _get(base + path)
+            assert e.value.code == 404
+        code, body, headers = _get(server.url())
+        assert code == 200 and asset.encode() in body
+        assert "default-src 'self'" in headers["Content-Security-Policy"]
+        assert _get(server.url() + state)[0] == 200
+        other = make()
+        assert other.token != server.token and len(server.token) >= 20
+        other.httpd.server_close()
 
 
 def test_lan_binds_all_interfaces_with_a_token():

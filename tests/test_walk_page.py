@@ -1,4 +1,5 @@
-"""The SLAT walker's page without a browser: token, state, no input, the marker's colour."""
+"""The SLAT walker's page without a browser: state, no input, the marker's colour (its token
+and binding: tests/test_display_server.py)."""
 
 from __future__ import annotations
 
@@ -25,17 +26,9 @@ def page():
         yield p
 
 
-def test_token_required_and_loopback_by_default(page):
-    assert page.httpd.server_address[0] == "127.0.0.1"
-    base = f"http://127.0.0.1:{page.port}"
-    for path in ("/", "/walk.json", "/walk.js", "/t/wrong/walk.json"):
-        with pytest.raises(urllib.error.HTTPError) as e:
-            _get(base + path)
-        assert e.value.code == 404
-    code, body, headers = _get(page.url())
-    assert code == 200 and b"walk.js" in body
-    assert "default-src 'self'" in headers["Content-Security-Policy"]
-    assert b"textContent" in _get(page.url() + "walk.js")[1]
+def test_the_page_and_its_script_are_served(page):
+    assert b"walk.js" in _get(page.url())[1]
+    assert b"textContent" in _get(page.url() + "walk.js")[1]   # the rig's text, as text
 
 
 def test_the_page_follows_the_walk(page):
