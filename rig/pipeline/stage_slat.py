@@ -63,9 +63,8 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
     spec = MarkerSpec.parse(tr.marker)
     names = list(cams)
     page = None if session.simulated else _walk_page(session, spec)
-    advice = _LiveAdvice(cams, tr, page)
     try:
-        return _walk(session, names, spec, advice)
+        return _walk(session, names, spec, _LiveAdvice(cams, tr, page))
     finally:
         if page is not None:
             page.stop()
