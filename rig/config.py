@@ -88,6 +88,7 @@ class TrackingConfig:
     stop_when_done: bool = False       # end the walk early once every camera is known
     walk_page: str = "local"           # the walker's page on a real rig: off | local | lan
     walk_page_port: int = 0            # its TCP port (0: any free port)
+    walk_page_wait_s: float = 0.0      # the walk waits this long for the page to be opened
 
 
 @dataclass(frozen=True)
@@ -169,7 +170,7 @@ def _tracking(t: Mapping, at: Where) -> TrackingConfig:
     d = TrackingConfig()
     _known(t, {"marker", "marker_height_m", "step_s", "steps", "method", "clique_size",
                "pixel_noise_std", "velocity_noise_std", "done_radius_m", "stop_when_done",
-               "walk_page", "walk_page_port"}, at)
+               "walk_page", "walk_page_port", "walk_page_wait_s"}, at)
     marker = string(t.get("marker", d.marker), at / "marker")
     if not re.match(r"^\d+-\d+(:\d+(:\d+)?)?$", marker):
         raise (at / "marker").expected("an HSV hue range HLO-HHI[:SMIN[:VMIN]], e.g. '170-10'",
@@ -193,7 +194,9 @@ def _tracking(t: Mapping, at: Where) -> TrackingConfig:
         walk_page=choice(t.get("walk_page", d.walk_page), at / "walk_page",
                          ("off", "local", "lan")),
         walk_page_port=integer(t.get("walk_page_port", d.walk_page_port),
-                               at / "walk_page_port", min=0, max=65535))
+                               at / "walk_page_port", min=0, max=65535),
+        walk_page_wait_s=number(t.get("walk_page_wait_s", d.walk_page_wait_s),
+                                at / "walk_page_wait_s", min=0))
 
 
 def _room(value: Any, at: Where) -> RoomConfig:

@@ -79,6 +79,8 @@ def test_good(tmp_path):
      ":20: tracking.walk_page", "expected one of 'off', 'local', 'lan'"),
     (('head = "h0"', 'head = "h0"\n\n[tracking]\nwalk_page_port = 70000'),
      ":20: tracking.walk_page_port", "expected an integer <= 65535"),
+    (('head = "h0"', 'head = "h0"\n\n[tracking]\nwalk_page_wait_s = -1'),
+     ":20: tracking.walk_page_wait_s", "expected a number >= 0"),
 ])
 def test_errors_name_line_and_field(tmp_path, edit, where, what):
     p = _write(tmp_path, GOOD.replace(*edit))

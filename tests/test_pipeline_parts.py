@@ -327,6 +327,61 @@ def test_the_walker_sees_the_advice_on_the_walk_page(monkeypatch, caplog):
     assert pages == []
 
 
+def test_the_walk_waits_for_the_walkers_page(monkeypatch, caplog):
+    """With walk_page_wait_s the walk starts once the page is opened (here by a browser 0.3 s
+    after the stage starts serving it); no page within the time: a warning, and the walk
+    starts anyway."""
+    import logging
+    import threading
+    import types
+    import urllib.request
+
+    from rig.pipeline import stage_slat
+
+    events, pages, serving = [], [], threading.Event()
+
+    class Page(stage_slat.WalkPage):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            pages.append(self)
+            serving.set()
+
+        def _get(self, path):
+            if path == "walk.json":
+                events.append("opened")    # before the page counts as opened
+            return super()._get(path)
+
+    def browser():
+        # real waits: the stage's clock (time.sleep included) is the fake one here
+        serving.wait(30)
+        threading.Event().wait(0.3)
+        urllib.request.urlopen(pages[0].url() + "walk.json", timeout=5).read()
+
+    class Cam:
+        def grab(self):
+            events.append("grab")
+            return types.SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8))
+
+    monkeypatch.setattr(stage_slat, "WalkPage", Page)
+    _fake_clock(monkeypatch, 0.0)
+    session, cams = _real_walk(Cam(), 3)
+    session.config = dataclasses.replace(session.config, tracking=dataclasses.replace(
+        session.config.tracking, walk_page_wait_s=30.0))
+    opener = threading.Thread(target=browser)
+    opener.start()
+    stage_slat._observe(session, cams)
+    opener.join()
+    assert events == ["opened", "grab", "grab", "grab"]
+    events.clear()
+    pages.clear()
+    session.config = dataclasses.replace(session.config, tracking=dataclasses.replace(
+        session.config.tracking, walk_page_wait_s=0.2))
+    with caplog.at_level(logging.WARNING, logger="rig.pipeline"):
+        stage_slat._observe(session, cams)
+    assert events == ["grab", "grab", "grab"]
+    assert any("not opened within 0.2 s" in r.getMessage() for r in caplog.records)
+
+
 def test_a_busy_walk_page_port_is_a_config_error():
     """The walker's page on a port another program holds: a one-line error naming the field,
     before any step is walked."""

@@ -44,6 +44,14 @@ def test_the_page_follows_the_walk(page):
     assert st["done"] and st["ended"] and st["step"] == 9
 
 
+def test_opened_once_a_browser_polls_the_state(page):
+    assert not page.opened and not page.wait_opened(0.05)
+    _get(page.url())                   # the HTML alone is not a page running
+    assert not page.opened
+    _get(page.url() + "walk.json")
+    assert page.opened and page.wait_opened(0.0)
+
+
 def test_the_page_takes_no_input(page):
     for method, code in (("POST", 404), ("PUT", 405), ("DELETE", 405)):
         req = urllib.request.Request(page.url() + "walk.json", data=b"{}", method=method)

@@ -11,6 +11,7 @@ when to stop. The page polls ``walk.json`` twice a second and takes no input (no
 from __future__ import annotations
 
 import json
+import threading
 from typing import Any, ClassVar
 
 from rig.display.token_http import TokenServer
@@ -41,6 +42,7 @@ class WalkPage(TokenServer):
                                        "step": 0, "steps": int(steps),
                                        "advice": "walk the marker through the room",
                                        "done": False, "ended": False}
+        self._opened = threading.Event()
 
     def show(self, *, step: int, advice: str | None = None, done: bool = False,
              ended: bool = False) -> None:
@@ -52,11 +54,21 @@ class WalkPage(TokenServer):
                 self._state["advice"] = str(advice)
             self._state["version"] += 1
 
+    @property
+    def opened(self) -> bool:
+        """True once a browser has fetched the page's state (the page is open somewhere)."""
+        return self._opened.is_set()
+
+    def wait_opened(self, timeout_s: float) -> bool:
+        """Block until a browser has the page open, at most ``timeout_s`` (False on timeout)."""
+        return self._opened.wait(timeout_s)
+
     def state(self) -> dict[str, Any]:
         with self._lock:
             return dict(self._state)
 
     def _get(self, path: str) -> tuple[bytes, str] | None:
         if path == "walk.json":
+            self._opened.set()
             return json.dumps(self.state()).encode(), "application/json"
         return None

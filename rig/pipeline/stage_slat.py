@@ -64,6 +64,8 @@ def _observe(session: Session, cams: dict[str, ScenarioCamera]
     names = list(cams)
     page = None if session.simulated else _walk_page(session, spec)
     try:
+        if page is not None:
+            _wait_opened(page, tr.walk_page_wait_s)
         return _walk(session, names, spec, _LiveAdvice(cams, tr, page))
     finally:
         if page is not None:
@@ -85,6 +87,16 @@ def _walk_page(session: Session, spec: MarkerSpec) -> WalkPage | None:
     log.info("the walker's page (the marker and what is left): %s; open it on the screen "
              "you carry, tap it for full screen", page.url())
     return page
+
+
+def _wait_opened(page: WalkPage, wait_s: float) -> None:
+    """Give the walker up to ``wait_s`` to open the page before the walk starts."""
+    if wait_s <= 0:
+        return
+    log.info("the walk starts when the page is opened (at most %g s from now)", wait_s)
+    if not page.wait_opened(wait_s):
+        log.warning("the walker's page was not opened within %g s: the walk starts "
+                    "without it", wait_s)
 
 
 def _walk(session: Session, names: list[str], spec: MarkerSpec, advice: _LiveAdvice
