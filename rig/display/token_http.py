@@ -17,7 +17,7 @@ import threading
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 __all__ = ["MAX_BODY_BYTES", "TokenServer"]
 
@@ -64,7 +64,7 @@ class TokenServer:
             host = _lan_address() if self.lan else "127.0.0.1"
         return f"http://{host}:{self.port}/t/{self.token}/"
 
-    def start(self):
+    def start(self) -> Self:
         self._thread = threading.Thread(target=self.httpd.serve_forever,
                                         name=f"rig-{type(self).__name__}", daemon=True)
         self._thread.start()
@@ -76,7 +76,7 @@ class TokenServer:
         if self._thread is not None:
             self._thread.join(timeout=5)
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
